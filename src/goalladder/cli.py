@@ -1,0 +1,234 @@
+"""The ``goalladder`` command line.
+
+    goalladder train --env cartpole [--method M] [--preset P] [--steps N] [--seed S]
+                     [--run-dir DIR] [--fresh] [--judge J] [--base-url URL] [--model NAME]
+                     [--any.nested.field VALUE ...]
+    goalladder eval RUN_DIR [--episodes N] [--no-video]
+    goalladder calibrate --env ENV --judge J [--pairs N]
+    goalladder envs
+
+Every field of the configuration is a flag (``goalladder train --help`` lists them with
+their documentation). Bad input is one line on stderr and exit status 2, before any compute.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NoReturn, TypeVar
+
+import tyro
+
+from goalladder.config import TrainConfig, preset_config
+from goalladder.judges.config import JudgeConfig
+
+T = TypeVar("T")
+
+# Short flags of the paper's command line, spelt out to the nested fields they set.
+ALIASES = {
+    "--env": "--env.name",
+    "--judge": "--judge.kind",
+    "--base-url": "--judge.base-url",
+    "--model": "--judge.model",
+}
+USAGE = __doc__.split("\n\n")[1] if __doc__ else ""
+
+
+def fail(message: str) -> NoReturn:
+    print(f"goalladder: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def expand_aliases(argv: list[str]) -> list[str]:
+    out = []
+    for arg in argv:
+        name, eq, value = arg.partition("=")
+        if name in ALIASES:
+            out.append(ALIASES[name] + eq + value)
+        else:
+            out.append(arg)
+    return out
+
+
+def flag_value(argv: list[str], flag: str) -> str | None:
+    """The value of ``flag`` in ``argv`` (``--flag v`` or ``--flag=v``), last one wins."""
+    value = None
+    for i, arg in enumerate(argv):
+        if arg == flag and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif arg.startswith(flag + "="):
+            value = arg.split("=", 1)[1]
+    return value
+
+
+def parse_dataclass(cls: type[T], default: T, argv: list[str], prog: str) -> T:
+    """tyro, with its error panel condensed to one line (help still prints in full)."""
+    if "-h" in argv or "--help" in argv:
+        return tyro.cli(cls, default=default, args=argv, prog=prog)
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured):
+            return tyro.cli(cls, default=default, args=argv, prog=prog)
+    except SystemExit as exit_:
+        lines = [ln.strip() for ln in captured.getvalue().splitlines()]
+        lines = [ln for ln in lines if ln and set(ln) != {"-"} and not ln.startswith("For full")]
+        fail(": ".join(lines[:2]) if lines else f"invalid arguments (exit {exit_.code})")
+
+
+def train_config_from_argv(argv: list[str]) -> TrainConfig:
+    argv = expand_aliases(argv)
+    env = flag_value(argv, "--env.name") or "cartpole"
+    method = flag_value(argv, "--method") or "goalladder"
+    preset = flag_value(argv, "--preset") or "cpu"
+    if method not in ("goalladder", "greedy", "oracle"):
+        fail(f"unknown method {method!r}; choose one of: goalladder, greedy, oracle")
+    if preset not in ("debug", "cpu", "paper"):
+        fail(f"unknown preset {preset!r}; choose one of: debug, cpu, paper")
+    default = preset_config(env, method, preset)  # type: ignore[arg-type]
+    return parse_dataclass(TrainConfig, default, argv, "goalladder train")
+
+
+def cmd_train(argv: list[str]) -> int:
+    from goalladder.judges.errors import JudgeSetupError
+    from goalladder.runner import ConfigError, prepare, run_training
+    from goalladder.runs import RunDirError
+
+    cfg = train_config_from_argv(argv)
+    try:
+        run_dir = prepare(cfg)
+    except (ConfigError, JudgeSetupError, RunDirError) as error:
+        fail(str(error))
+    summary = run_training(cfg, run_dir)
+    print(json.dumps({"run_dir": str(run_dir), **summary}, default=str))
+    return 0
+
+
+@dataclass
+class EvalConfig:
+    run_dir: tyro.conf.Positional[Path]
+    """Run directory holding a checkpoint."""
+    episodes: int = 5
+    video: bool = True
+    """Write a GIF of the first episode to RUN_DIR/eval.gif."""
+    seed: int = 12345
+
+
+def cmd_eval(argv: list[str]) -> int:
+    from goalladder.envs import make_env
+    from goalladder.runner import resolve_device
+    from goalladder.runs import load_checkpoint
+    from goalladder.trainer import evaluate
+    from goalladder.rl.sac import SAC, SACConfig
+
+    args = parse_dataclass(EvalConfig, EvalConfig(run_dir=Path(".")), argv, "goalladder eval")
+    if not (args.run_dir / "config.json").exists() or not (args.run_dir / "checkpoint.pt").exists():
+        fail(f"{args.run_dir} holds no checkpoint (config.json and checkpoint.pt)")
+    stored = json.loads((args.run_dir / "config.json").read_text())
+    env_cfg, sac_fields = stored["env"], stored["sac"]
+    sac_cfg = SACConfig(**{f.name: sac_fields[f.name] for f in dataclasses.fields(SACConfig)})
+    device = resolve_device("auto")
+    env = make_env(env_cfg["name"], seed=stored["seed"], frame_size=max(env_cfg["frame_size"], 128),
+                   camera=env_cfg["camera"], randomize_layout=env_cfg["randomize_layout"],
+                   fast_render=env_cfg["fast_render"])
+    agent = SAC(env.observation_space.shape[0], env.action_space.shape[0], sac_cfg, device)  # type: ignore[index]
+    checkpoint = load_checkpoint(args.run_dir)
+    assert checkpoint is not None
+    agent.load_state_dict(checkpoint["agent"])
+    rule = "last" if env_cfg["name"] == "cartpole" else "max"
+    result = evaluate(agent, env, args.episodes, seed=args.seed, success_rule=rule, device=device,
+                      record=args.video)
+    out: dict[str, Any] = {"run_dir": str(args.run_dir), "step": checkpoint["step"],
+                           "success": result.success, "return": result.episode_return,
+                           "successes": result.successes}
+    if args.video and result.frames:
+        import imageio.v2 as imageio
+
+        path = args.run_dir / "eval.gif"
+        imageio.mimsave(path, result.frames, duration=1 / 30, loop=0)
+        out["video"] = str(path)
+    env.close()
+    print(json.dumps(out))
+    return 0
+
+
+def cmd_envs(argv: list[str]) -> int:
+    from goalladder.envs import ENV_SPECS
+
+    width = max(len(name) for name in ENV_SPECS)
+    print(f"{'task':<{width}}  suite      horizon  instruction (\"The goal ...\")")
+    for spec in ENV_SPECS.values():
+        print(f"{spec.name:<{width}}  {spec.suite:<9}  {spec.max_episode_steps:>7}  "
+              f"{spec.instruction}")
+    return 0
+
+
+@dataclass
+class CalibrateConfig:
+    env: str = "cartpole"
+    """Task whose frames are compared."""
+    pairs: int = 50
+    """Pairs of frames with a known progress order (each asked in both orders)."""
+    seed: int = 0
+    frame_size: int = 64
+    instruction: str | None = None
+    out: Path | None = None
+    """Folder for calibration.json (default: runs/calibrate/<env>/<judge>)."""
+    judge: JudgeConfig = field(default_factory=JudgeConfig)
+
+
+def cmd_calibrate(argv: list[str]) -> int:
+    from goalladder.envs import ENV_SPECS
+    from goalladder.judges.calibrate import run_calibration
+    from goalladder.judges.errors import JudgeSetupError
+    from goalladder.judges.factory import build_judge_pool, probe_judge
+
+    argv = [("--env" if a == "--env.name" else a) for a in expand_aliases(argv)]
+    args = parse_dataclass(CalibrateConfig, CalibrateConfig(), argv, "goalladder calibrate")
+    if args.env not in ENV_SPECS:
+        fail(f"unknown env {args.env!r}; choose one of: {', '.join(ENV_SPECS)}")
+    if args.pairs <= 0:
+        fail(f"--pairs must be positive, got {args.pairs}")
+    instruction = args.instruction if args.instruction is not None else \
+        ENV_SPECS[args.env].instruction
+    if not instruction.strip():
+        fail("the instruction is empty")
+    out = args.out or Path("runs") / "calibrate" / args.env / args.judge.kind
+    try:
+        probe_judge(args.judge)
+        out.mkdir(parents=True, exist_ok=True)
+    except JudgeSetupError as error:
+        fail(str(error))
+    except OSError as error:
+        fail(f"cannot write {out}: {error.strerror}")
+    pool = build_judge_pool(args.judge, run_dir=out, seed=args.seed)
+    try:
+        report = run_calibration(args.env, pool, instruction, pairs=args.pairs, seed=args.seed,
+                                 frame_size=args.frame_size, out_dir=out)
+    finally:
+        pool.close()
+    print(report.table())
+    print(json.dumps(report.to_json()))
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "envs": cmd_envs, "calibrate": cmd_calibrate}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage:\n" + USAGE)
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        fail(f"unknown command {command!r}; choose one of: {', '.join(COMMANDS)}")
+    return COMMANDS[command](rest)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""Typed configuration of a training run, and the presets that fill it in.
+
+A run is described by one :class:`TrainConfig`. ``preset_config`` builds the defaults for an
+environment suite and a preset (``debug``: seconds; ``cpu``: learns on two cores; ``paper``:
+the paper's settings); the command line then overrides any field (``--sac.batch-size 256``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+from goalladder.judges.config import JudgeConfig
+from goalladder.rl.sac import SACConfig
+
+Method = Literal["goalladder", "greedy", "oracle"]
+Preset = Literal["debug", "cpu", "paper"]
+GYM_TASKS = ("cartpole", "mountaincar")
+
+
+@dataclass
+class EnvConfig:
+    name: str = "cartpole"
+    """Task name (see `goalladder envs`)."""
+    frame_size: int = 64
+    """Side of the square frames the reward encoder and the judge see (power of two, 32-256)."""
+    camera: str | None = None
+    """Metaworld camera; None: the task's default view with the robot visible."""
+    randomize_layout: bool = False
+    """Metaworld: new object positions every episode (default: fixed per seed)."""
+    fast_render: bool | None = None
+    """No shadows, reflections or multisampling; None: on when there is no GPU."""
+
+
+@dataclass
+class GoalLadderConfig:
+    """The method of the paper (section 3 and appendix A.3)."""
+
+    feedback_every: int = 2000
+    """K: env steps between discovery-and-ranking rounds (Gym 2000, Metaworld 500)."""
+    queries_per_feedback: int = 5
+    """M: discovery comparisons and ranking pairs per round."""
+    target_update_every: int = 5000
+    """L: env steps between target updates (relabel, prune, frozen-encoder refresh)."""
+    buffer_capacity: int = 10
+    """Candidate goals kept after each prune (paper: 10)."""
+    initial_rating: float = 1000.0
+    elo_scale: float = 400.0
+    """C of the expected score."""
+    elo_step: float = 32.0
+    """T of the rating update."""
+    pair_selection: Literal["uniform", "top-rivals"] = "uniform"
+    """Ranking pairs: uniform (paper) or the top goal against its closest rivals."""
+    no_decision_as_draw: bool = False
+    """Count a 'no decision' in ranking as a draw (default: no rating change)."""
+    greedy: bool = False
+    """No-ELO ablation: a discovery win becomes the target at once."""
+    reward_gamma: float = 20.0
+    """Exponent applied to the min-max normalised closeness."""
+    latent_dim: int = 16
+    vae_lr: float = 1e-4
+    vae_beta: float = 0.1
+    vae_batch_size: int = 128
+    vae_update_every: int = 1
+    """Env steps per VAE gradient step (paper: 1)."""
+    relabel_batch_size: int = 2048
+    frame_capacity: int = 200_000
+    """Transitions kept (with their frames) by image-reward methods."""
+    terminal_rule: Literal["fixed-length", "absorbing"] = "fixed-length"
+    """Learned rewards are never negative, so a true terminal would forfeit all later reward.
+    fixed-length: the episode runs to its time limit through the terminal (as the VLM-reward
+    peers run such tasks); absorbing: the terminal is an absorbing state that keeps paying the
+    reward it was reached with."""
+
+
+@dataclass
+class TrainConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    method: Method = "goalladder"
+    """Reward source: goalladder, greedy (no ELO) or oracle (ground-truth reward)."""
+    preset: Preset = "cpu"
+    instruction: str | None = None
+    """Language instruction; None: the task's default from the paper."""
+    steps: int = 50_000
+    """Environment steps in total."""
+    seed: int = 0
+    run_dir: Path | None = None
+    """Run directory; None: runs/<env>/<method>/seed<k>."""
+    fresh: bool = False
+    """Start over even if the run directory holds a checkpoint."""
+    seed_steps: int = 1000
+    """Steps of uniformly random actions before learning starts."""
+    pretrain_steps: int = 0
+    """PEBBLE's unsupervised state-entropy pre-training steps after the seed steps."""
+    pretrain_knn: int = 5
+    eval_every: int = 5000
+    eval_episodes: int = 5
+    checkpoint_every: int = 5000
+    log_every: int = 1000
+    replay_capacity: int | None = None
+    """None: all steps for the oracle, goalladder.frame_capacity for image rewards."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    torch_threads: int | None = None
+    """Torch CPU threads; None: torch's default."""
+    progress_bar: bool = True
+    sac: SACConfig = field(default_factory=SACConfig)
+    goalladder: GoalLadderConfig = field(default_factory=GoalLadderConfig)
+    judge: JudgeConfig = field(default_factory=JudgeConfig)
+
+    def default_run_dir(self) -> Path:
+        return Path("runs") / self.env.name / self.method / f"seed{self.seed}"
+
+    @property
+    def uses_frames(self) -> bool:
+        return self.method != "oracle"
+
+
+def suite_of(env_name: str) -> Literal["gym", "metaworld"]:
+    return "gym" if env_name in GYM_TASKS else "metaworld"
+
+
+def preset_config(env_name: str, method: Method = "goalladder", preset: Preset = "cpu") -> TrainConfig:
+    """The defaults of a preset for an environment's suite."""
+    gym = suite_of(env_name) == "gym"
+    # PEBBLE's table: CartPole column for the Gym tasks, Metaworld column otherwise.
+    paper_sac = (
+        SACConfig(hidden_dim=1024, hidden_depth=2, actor_lr=5e-4, critic_lr=5e-4, batch_size=1024)
+        if gym
+        else SACConfig(hidden_dim=256, hidden_depth=3, actor_lr=3e-4, critic_lr=3e-4, batch_size=512)
+    )
+    paper_method = GoalLadderConfig(
+        feedback_every=2000 if gym else 500, queries_per_feedback=5, target_update_every=5000
+    )
+    cfg = TrainConfig(
+        env=EnvConfig(name=env_name),
+        method=method,
+        preset=preset,
+        sac=paper_sac,
+        goalladder=replace(paper_method, greedy=method == "greedy"),
+    )
+    if preset == "paper":
+        cfg.steps = 500_000 if gym else 1_000_000
+        cfg.env.frame_size = 256
+        cfg.pretrain_steps = 1000 if gym else 9000
+        cfg.eval_every = 10_000
+        cfg.eval_episodes = 10
+        cfg.checkpoint_every = 20_000
+        return cfg
+    if preset == "cpu":
+        # Smaller networks and batches that still learn on two cores; the VAE at 64 px with a
+        # lighter schedule (batch 32 every 4 steps) since it dominates the step on a CPU.
+        cfg.sac = replace(paper_sac, hidden_dim=256, hidden_depth=2 if gym else 3, batch_size=256)
+        cfg.env.frame_size = 64
+        cfg.goalladder.vae_batch_size = 32
+        cfg.goalladder.vae_update_every = 4
+        cfg.steps = {"cartpole": 30_000, "mountaincar": 100_000}.get(env_name, 300_000)
+        cfg.eval_every = 2000 if env_name == "cartpole" else 5000
+        cfg.checkpoint_every = 5000
+        cfg.torch_threads = 2
+        return cfg
+    # debug: seconds, for trying the command line and for tests.
+    cfg.sac = replace(paper_sac, hidden_dim=64, hidden_depth=2, batch_size=64)
+    cfg.env.frame_size = 32
+    cfg.steps = 600
+    cfg.seed_steps = 100
+    cfg.eval_every = 300
+    cfg.eval_episodes = 2
+    cfg.checkpoint_every = 200
+    cfg.log_every = 100
+    cfg.goalladder = replace(
+        cfg.goalladder,
+        feedback_every=100,
+        queries_per_feedback=3,
+        target_update_every=200,
+        vae_batch_size=16,
+        vae_update_every=2,
+        frame_capacity=10_000,
+    )
+    cfg.torch_threads = 1
+    return cfg

@@ -1,0 +1,337 @@
+"""Wrappers that add retries, rate limits, a budget, a disk cache and swap-order debiasing
+around any judge; each is itself a :class:`~goalladder.judges.base.Judge` around ``inner``.
+
+They talk through ``Answer.extra``: ``transport_error`` (no model answer: never cached),
+``retryable`` and ``retry_after_s`` (set by provider judges), ``queries`` (provider queries made
+for this answer: 0 for a cache hit or a spent budget). The factory stacks them as
+
+    SwapDebias( QueryLog( Cache( Budget( Retrying( RateLimited( provider ))))))
+
+so a cache hit costs neither budget nor rate, a retry is one query of the budget but one
+request of the rate limit per attempt, and the log sees every ordered pair asked.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+from goalladder.judges.base import Answer, Judge, Query, Verdict
+from goalladder.judges.errors import budget_exhausted_answer
+from goalladder.judges.prompt import PROMPT_VERSION
+
+
+def iter_judge_chain(judge: Judge) -> Iterator[Judge]:
+    """``judge`` and every judge it wraps, outermost first."""
+    current: Judge | None = judge
+    while current is not None:
+        yield current
+        current = getattr(current, "inner", None)
+
+
+def cache_identity(judge: Judge) -> str:
+    """What makes answers of ``judge`` interchangeable: provider, model, endpoint, options."""
+    for link in iter_judge_chain(judge):
+        identity = getattr(link, "cache_identity", None)
+        if isinstance(identity, str):
+            return identity
+    return judge.name
+
+
+class TokenBucket:
+    """Blocking token bucket: ``per_minute`` tokens a minute, ``burst`` at most at once."""
+
+    def __init__(self, per_minute: float, burst: int = 1) -> None:
+        if per_minute <= 0:
+            raise ValueError("per_minute must be positive")
+        self._interval_s = 60.0 / per_minute
+        self._burst = max(1, burst)
+        self._next_free = float("-inf")
+        self._lock = threading.Lock()
+
+    def acquire(self) -> float:
+        """Take a token, sleeping until one is free; returns the seconds waited."""
+        with self._lock:
+            now = time.monotonic()
+            start = max(self._next_free, now - (self._burst - 1) * self._interval_s)
+            self._next_free = start + self._interval_s
+        wait = max(0.0, start - now)
+        if wait > 0:
+            time.sleep(wait)
+        return wait
+
+
+class RateLimitedJudge:
+    """At most ``requests_per_minute`` calls of ``inner`` (shared by all threads)."""
+
+    def __init__(self, inner: Judge, requests_per_minute: float) -> None:
+        self.inner = inner
+        self._bucket = TokenBucket(requests_per_minute)
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    def judge(self, query: Query) -> Answer:
+        self._bucket.acquire()
+        return self.inner.judge(query)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def backoff_delay_s(attempt: int, base_s: float, max_s: float, rng: random.Random) -> float:
+    """Exponential backoff with jitter: uniform in [1/2, 1] of ``base * 2**attempt``, capped."""
+    return min(max_s, base_s * 2.0**attempt) * rng.uniform(0.5, 1.0)
+
+
+class RetryingJudge:
+    """Retries answers marked ``retryable`` (408/409/429/5xx, timeouts, connection errors),
+    waiting the backoff or the server's ``retry-after``, whichever is longer (capped at
+    ``max_delay_s``). After the last retry the failure's NO_DECISION answer is returned."""
+
+    def __init__(
+        self,
+        inner: Judge,
+        *,
+        max_retries: int = 5,
+        base_delay_s: float = 1.0,
+        max_delay_s: float = 60.0,
+        seed: int = 0,
+    ) -> None:
+        self.inner = inner
+        self._max_retries = max_retries
+        self._base_delay_s = base_delay_s
+        self._max_delay_s = max_delay_s
+        self._rng = random.Random(seed)
+        self._closed = threading.Event()
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    def judge(self, query: Query) -> Answer:
+        waited = 0.0
+        attempt = 0
+        while True:
+            answer = self.inner.judge(query)
+            if not answer.extra.get("retryable") or attempt >= self._max_retries:
+                break
+            delay = backoff_delay_s(attempt, self._base_delay_s, self._max_delay_s, self._rng)
+            retry_after = answer.extra.get("retry_after_s")
+            if isinstance(retry_after, int | float):
+                delay = max(delay, min(float(retry_after), self._max_delay_s))
+            if self._closed.wait(delay):
+                break
+            waited += delay
+            attempt += 1
+        answer.extra["attempts"] = attempt + 1
+        if attempt > 0 and answer.error is not None:
+            answer.error = f"{answer.error} (after {attempt + 1} attempts)"
+        answer.latency_s += waited
+        return answer
+
+    def close(self) -> None:
+        self._closed.set()
+        self.inner.close()
+
+
+class BudgetJudge:
+    """Stops provider queries once ``max_queries`` or ``max_cost_usd`` is spent: later answers
+    are NO_DECISION with error "budget exhausted" and count as no query. With queries in
+    flight the cost may overshoot by what they cost; the query count never does."""
+
+    def __init__(
+        self, inner: Judge, *, max_queries: int | None = None, max_cost_usd: float | None = None
+    ) -> None:
+        self.inner = inner
+        self.max_queries = max_queries
+        self.max_cost_usd = max_cost_usd
+        self.queries = 0
+        self.cost_usd = 0.0
+        self._lock = threading.Lock()
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    @property
+    def exhausted(self) -> bool:
+        with self._lock:
+            return self._spent()
+
+    def _spent(self) -> bool:
+        over_queries = self.max_queries is not None and self.queries >= self.max_queries
+        over_cost = self.max_cost_usd is not None and self.cost_usd >= self.max_cost_usd
+        return over_queries or over_cost
+
+    def judge(self, query: Query) -> Answer:
+        with self._lock:
+            if self._spent():
+                return budget_exhausted_answer()
+            self.queries += 1
+        answer = self.inner.judge(query)
+        with self._lock:
+            self.cost_usd += answer.cost_usd
+        return answer
+
+    def state_dict(self) -> dict[str, float]:
+        with self._lock:
+            return {"queries": float(self.queries), "cost_usd": self.cost_usd}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        with self._lock:
+            self.queries = int(state.get("queries", 0))
+            self.cost_usd = float(state.get("cost_usd", 0.0))
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def default_cache_dir() -> Path:
+    """$GOALLADDER_CACHE_DIR, else $XDG_CACHE_HOME/goalladder, else ~/.cache/goalladder."""
+    if os.environ.get("GOALLADDER_CACHE_DIR"):
+        return Path(os.environ["GOALLADDER_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "goalladder"
+
+
+def answer_cache_key(identity: str, query: Query) -> str:
+    """Key of a query: judge identity, prompt version, instruction, both images in order."""
+    parts = [
+        identity,
+        PROMPT_VERSION,
+        query.instruction,
+        query.first.content_hash(),
+        query.second.content_hash(),
+    ]
+    return hashlib.sha256(json.dumps(parts).encode()).hexdigest()
+
+
+_SCHEMA = """CREATE TABLE IF NOT EXISTS answers (
+    key TEXT PRIMARY KEY, judge TEXT NOT NULL, verdict INTEGER NOT NULL, raw TEXT NOT NULL,
+    error TEXT, input_tokens INTEGER NOT NULL, output_tokens INTEGER NOT NULL,
+    cost_usd REAL NOT NULL, created REAL NOT NULL)"""
+
+
+class CachingJudge:
+    """SQLite cache (WAL, shared by threads and processes) of model answers. Transport errors
+    are never stored; a hit is ``cached=True`` with no cost, no tokens and no query."""
+
+    def __init__(self, inner: Judge, path: Path) -> None:
+        self.inner = inner
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._identity = cache_identity(inner)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, timeout=30.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute(_SCHEMA)
+        self._db.commit()
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    def judge(self, query: Query) -> Answer:
+        key = answer_cache_key(self._identity, query)
+        hit = self._lookup(key)
+        if hit is not None:
+            return hit
+        answer = self.inner.judge(query)
+        if not answer.extra.get("transport_error"):
+            self._store(key, answer)
+        return answer
+
+    def _lookup(self, key: str) -> Answer | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT verdict, raw, error FROM answers WHERE key = ?", (key,)
+            ).fetchone()
+        if row is None:
+            return None
+        verdict, raw, error = row
+        return Answer(Verdict(verdict), raw=raw, cached=True, error=error, extra={"queries": 0})
+
+    def _store(self, key: str, answer: Answer) -> None:
+        row = (
+            key,
+            self._identity,
+            int(answer.verdict),
+            answer.raw,
+            answer.error,
+            answer.input_tokens,
+            answer.output_tokens,
+            answer.cost_usd,
+            time.time(),
+        )
+        with self._lock:
+            self._db.execute("INSERT OR REPLACE INTO answers VALUES (?,?,?,?,?,?,?,?,?)", row)
+            self._db.commit()
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+        self.inner.close()
+
+
+_SWAPPED = {Verdict.FIRST: Verdict.SECOND, Verdict.SECOND: Verdict.FIRST}
+
+
+def swapped(verdict: Verdict) -> Verdict:
+    """The verdict of the swapped pair read back in the original order."""
+    return _SWAPPED.get(verdict, Verdict.NO_DECISION)
+
+
+class SwapDebiasJudge:
+    """Asks (a, b) and (b, a): a verdict only when both orders agree, else NO_DECISION.
+    Removes position bias at twice the queries."""
+
+    def __init__(self, inner: Judge) -> None:
+        self.inner = inner
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    def judge(self, query: Query) -> Answer:
+        forward = self.inner.judge(query)
+        backward = self.inner.judge(replace(query, first=query.second, second=query.first))
+        back_verdict = swapped(backward.verdict)
+        agree = forward.verdict == back_verdict and forward.verdict != Verdict.NO_DECISION
+        errors = [a.error for a in (forward, backward) if a.error]
+        return Answer(
+            verdict=forward.verdict if agree else Verdict.NO_DECISION,
+            raw=f"{forward.raw}\n\n[swapped order]\n{backward.raw}",
+            latency_s=forward.latency_s + backward.latency_s,
+            input_tokens=forward.input_tokens + backward.input_tokens,
+            output_tokens=forward.output_tokens + backward.output_tokens,
+            cost_usd=forward.cost_usd + backward.cost_usd,
+            cached=forward.cached and backward.cached,
+            error="; ".join(errors) if errors else None,
+            extra={
+                "orders": [forward.verdict.name, back_verdict.name],
+                "swap_agree": agree,
+                "queries": _queries(forward) + _queries(backward),
+                "transport_error": bool(
+                    forward.extra.get("transport_error") or backward.extra.get("transport_error")
+                ),
+            },
+        )
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _queries(answer: Answer) -> int:
+    """Provider queries behind an answer (a judge that does not say: 1, or 0 if cached)."""
+    value = answer.extra.get("queries")
+    return int(value) if isinstance(value, int | float) else (0 if answer.cached else 1)

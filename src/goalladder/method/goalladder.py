@@ -1,0 +1,245 @@
+"""GoalLadder as a reward source (paper section 3.2, Algorithm 1).
+
+Every K env steps: M frames of the latest episode are each compared with the top-rated goal
+(discovery; a win enters the buffer at the mean rating), then M pairs of candidates are
+compared and their ELO ratings updated (ranking). Every L steps: the lowest-rated candidates
+are pruned, the frozen reward encoder is refreshed from the VAE that trains online on the
+agent's frames, the top-rated goal becomes the target, and every stored transition is
+relabelled with the closeness of its frame's latent to the target's. Between relabels a new
+transition is rewarded with the same encoder and normalisation.
+
+Queries go through a :class:`JudgePool`; their answers are applied when they arrive, so a
+slow VLM never stalls the loop.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from goalladder.config import GoalLadderConfig
+from goalladder.judges.base import Observation, Query
+from goalladder.judges.pool import JudgePool
+from goalladder.method.goal_buffer import Candidate, GoalBuffer
+from goalladder.method.latent_reward import LatentReward, latent_distances
+from goalladder.method.vae import ConvVAE, VAETrainer, encode_mean
+from goalladder.report.plots import save_goal_buffer_picture, save_rating_plot
+from goalladder.rl.replay import ReplayBuffer
+
+DISCOVERY, RANKING = "discovery", "ranking"
+
+
+class GoalLadderReward:
+    needs_frames = True
+    learned = True
+
+    def __init__(
+        self,
+        cfg: GoalLadderConfig,
+        *,
+        frame_size: int,
+        instruction: str,
+        pool: JudgePool,
+        device: torch.device,
+        seed: int,
+        picture_dir: Path | None,
+    ) -> None:
+        self.cfg = cfg
+        self.instruction = instruction
+        self.pool = pool
+        self.device = device
+        self.picture_dir = picture_dir
+        self.latent_dim = cfg.latent_dim
+        self.rng = np.random.default_rng(seed + 7)
+        vae = ConvVAE(frame_size=frame_size, latent_dim=cfg.latent_dim)
+        self.vae = VAETrainer(vae, lr=cfg.vae_lr, beta=cfg.vae_beta, device=str(device))
+        self.encoder: ConvVAE = self.vae.make_frozen_copy()
+        self.goals = GoalBuffer(
+            capacity=cfg.buffer_capacity,
+            initial_rating=cfg.initial_rating,
+            greedy=cfg.greedy,
+            pair_selection=cfg.pair_selection,
+            seed=seed,
+            elo_scale=cfg.elo_scale,
+            elo_step=cfg.elo_step,
+            no_decision_as_draw=cfg.no_decision_as_draw,
+        )
+        self.closeness = LatentReward(gamma=cfg.reward_gamma)
+        self.target: Candidate | None = None
+        self.target_latent: torch.Tensor | None = None
+        self.latest_episode: np.ndarray | None = None
+        self.admitted = 0
+        self.relabels = 0
+        self._last_vae: dict[str, torch.Tensor] = {}
+        self._last_relabel: dict[str, float] = {}
+
+    # -- per transition ---------------------------------------------------------------------
+    def reward_of_new(
+        self, env_reward: float, frame: np.ndarray | None
+    ) -> tuple[float, np.ndarray | None]:
+        assert frame is not None, "GoalLadder needs a frame per transition"
+        latent = encode_mean(self.encoder, frame[None])
+        if self.target_latent is None:
+            return 0.0, latent[0].cpu().numpy()  # no target yet: nothing to reward
+        reward = self.closeness(latent_distances(latent, self.target_latent))
+        return float(reward[0]), latent[0].cpu().numpy()
+
+    def on_episode_end(self, replay: ReplayBuffer, indices: np.ndarray) -> None:
+        self.latest_episode = indices
+        if len(self.goals) == 0:
+            # Algorithm 1: the candidate buffer starts with random observations.
+            picks = self.rng.choice(indices, size=min(len(indices), self.cfg.queries_per_feedback),
+                                    replace=False)
+            frames = [np.array(replay.frames[int(i)]) for i in picks]  # type: ignore[index]
+            self.goals.seed_with(frames, [float(replay.progress[i]) for i in picks], step=0)
+
+    # -- periodic work ------------------------------------------------------------------------
+    def after_step(self, step: int, replay: ReplayBuffer) -> dict[str, float]:
+        timings: dict[str, float] = {}
+        start = time.perf_counter()
+        self._apply_answers(step)
+        cfg = self.cfg
+        if step % cfg.feedback_every == 0 and self.latest_episode is not None and len(self.goals):
+            self._discover(replay, step)
+            self._apply_answers(step)  # inline judges answer at once: rank with the newcomers
+            self._rank()
+            self._apply_answers(step)
+        timings["judge"] = time.perf_counter() - start
+
+        if step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
+            start = time.perf_counter()
+            picks = np.sort(self.rng.integers(0, len(replay), cfg.vae_batch_size))
+            self._last_vae = self.vae.train_step(replay.frames[picks])  # type: ignore[index]
+            timings["vae"] = time.perf_counter() - start
+
+        if step % cfg.target_update_every == 0 and len(self.goals):
+            start = time.perf_counter()
+            self.update_target(step, replay)
+            timings["relabel"] = time.perf_counter() - start
+        return timings
+
+    def _discover(self, replay: ReplayBuffer, step: int) -> None:
+        assert self.latest_episode is not None and replay.frames is not None
+        top = self.goals.top.observation()
+        picks = self.rng.choice(self.latest_episode, size=self.cfg.queries_per_feedback)
+        for index in picks:
+            frame = np.array(replay.frames[int(index)])
+            seen = Observation(frame=frame, progress=float(replay.progress[index]))
+            self.pool.submit(Query(first=top, second=seen, instruction=self.instruction),
+                             tag=(DISCOVERY, step))
+
+    def _rank(self) -> None:
+        for a, b in self.goals.sample_pairs(self.cfg.queries_per_feedback):
+            query = Query(first=a.observation(), second=b.observation(),
+                          instruction=self.instruction)
+            self.pool.submit(query, tag=(RANKING, a.uid, b.uid))
+
+    def _apply_answers(self, step: int) -> None:
+        for tag, query, answer in self.pool.poll():
+            if tag[0] == DISCOVERY:
+                seen = query.second
+                added = self.goals.discovery_outcome(seen.frame, seen.progress, step,
+                                                     answer.verdict)
+                self.admitted += added is not None
+            elif self.goals.get(tag[1]) is not None and self.goals.get(tag[2]) is not None:
+                # Either candidate may have been pruned while its comparison was in flight.
+                self.goals.apply_ranking(tag[1], tag[2], answer.verdict, step=step)
+
+    def update_target(self, step: int, replay: ReplayBuffer) -> None:
+        """Prune, refresh the reward encoder, take the top goal as target, relabel everything."""
+        self.goals.prune(step=step)
+        self.encoder = self.vae.make_frozen_copy()
+        self.target = self.goals.top
+        self.target_latent = encode_mean(self.encoder, self.target.frame[None])[0]
+        self.relabel(replay)
+        if self.picture_dir is not None:
+            save_goal_buffer_picture(self.goals.ranked(), self.picture_dir, step, self.target.uid)
+            save_rating_plot(self.goals.history(), self.picture_dir / "ratings.png")
+
+    @torch.inference_mode()
+    def relabel(self, replay: ReplayBuffer) -> None:
+        """Re-encode every stored frame and rewrite every reward, wrapped buffer included."""
+        assert replay.frames is not None and replay.latents is not None
+        assert self.target_latent is not None
+        n = len(replay)
+        start = time.perf_counter()
+        chunk = self.cfg.relabel_batch_size
+        distances = torch.empty(n, device=self.device)
+        for lo in range(0, n, chunk):
+            latents = encode_mean(self.encoder, replay.frames[lo:lo + chunk], batch_size=chunk)
+            replay.latents[lo:lo + len(latents)] = latents.cpu().numpy()
+            distances[lo:lo + len(latents)] = latent_distances(latents, self.target_latent)
+        self.closeness.fit(distances)
+        rewards = self.closeness(distances).cpu().numpy()
+        replay.set_rewards(rewards)
+        self.relabels += 1
+        elapsed = time.perf_counter() - start
+        progress = replay.progress[:n]
+        finite = np.isfinite(progress)
+        corr = (float(np.corrcoef(rewards[finite], progress[finite])[0, 1])
+                if finite.sum() > 2 and rewards[finite].std() > 0 and progress[finite].std() > 0
+                else float("nan"))
+        self._last_relabel = {
+            "reward/mean": float(rewards.mean()),
+            "reward/max": float(rewards.max()),
+            "reward/progress_corr": corr,
+            "reward/relabel_s": elapsed,
+            "reward/relabel_frames_per_s": n / max(elapsed, 1e-9),
+        }
+
+    # -- reporting and checkpoints ------------------------------------------------------------
+    def metrics(self) -> dict[str, float]:
+        out: dict[str, float] = {f"vlm/{k}": float(v) for k, v in self.pool.stats.items()}
+        if len(self.goals):
+            top = self.goals.top
+            out.update({"goals/top_progress": top.progress, "goals/top_rating": top.rating,
+                        "goals/size": float(len(self.goals))})
+        out["goals/admitted"] = float(self.admitted)
+        if self.target is not None:
+            out["goals/target_progress"] = self.target.progress
+        out.update({f"vae/{k}": float(v) for k, v in self._last_vae.items()})
+        out.update(self._last_relabel)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        # Queries still in flight are dropped: with the cache on, asking again costs nothing.
+        return {
+            "goals": self.goals.state_dict(),
+            "vae": self.vae.state_dict(),
+            "encoder": self.encoder.state_dict(),
+            "closeness": self.closeness.state_dict(),
+            "target_uid": None if self.target is None else self.target.uid,
+            "target": None if self.target is None else
+            {"frame": self.target.frame, "progress": self.target.progress,
+             "rating": self.target.rating, "step_found": self.target.step_found},
+            "target_latent": self.target_latent,
+            "latest_episode": self.latest_episode,
+            "pool": self.pool.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "admitted": self.admitted,
+            "relabels": self.relabels,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.goals.load_state_dict(state["goals"])
+        self.vae.load_state_dict(state["vae"])
+        self.encoder.load_state_dict(state["encoder"])
+        self.closeness.load_state_dict(state["closeness"])
+        if state["target"] is not None:
+            t = state["target"]
+            self.target = Candidate(frame=t["frame"], rating=t["rating"],
+                                    step_found=t["step_found"], progress=t["progress"],
+                                    uid=state["target_uid"])
+        self.target_latent = state["target_latent"]
+        self.latest_episode = state["latest_episode"]
+        self.pool.load_state_dict(state["pool"])
+        self.rng.bit_generator.state = state["rng"]
+        self.admitted = int(state["admitted"])
+        self.relabels = int(state["relabels"])
+
+    def close(self) -> None:
+        self.pool.close()

@@ -1,0 +1,98 @@
+"""Pictures of a run: the goal buffer by rating, ratings over time, learning curves."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def save_goal_buffer_picture(
+    ranked: Sequence[Any], folder: Path, step: int, target_uid: int | None = None
+) -> Path:
+    """The buffer's frames ordered by rating (best first), as in the paper's buffer figure.
+    Each tile shows rating and, for analysis, the ground-truth progress."""
+    folder.mkdir(parents=True, exist_ok=True)
+    count = max(len(ranked), 1)
+    columns = min(count, 10)
+    rows = (count + columns - 1) // columns
+    fig, axes = plt.subplots(rows, columns, figsize=(1.6 * columns, 1.9 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, candidate in zip(axes.flat, ranked, strict=False):
+        ax.imshow(candidate.frame)
+        marker = " (target)" if candidate.uid == target_uid else ""
+        ax.set_title(f"#{candidate.uid}{marker}\nelo {candidate.rating:.0f}  p {candidate.progress:.2f}",
+                     fontsize=7)
+    fig.suptitle(f"goal buffer at step {step:,}", fontsize=9)
+    fig.tight_layout()
+    path = folder / f"buffer_{step:08d}.png"
+    fig.savefig(path, dpi=110)
+    fig.savefig(folder / "buffer_latest.png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def save_rating_plot(history: Iterable[tuple[int, int, float]], path: Path) -> None:
+    """Each candidate's rating over training steps (one line per candidate)."""
+    lines: dict[int, list[tuple[int, float]]] = defaultdict(list)
+    for step, uid, rating in history:
+        lines[uid].append((step, rating))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for uid, points in lines.items():
+        steps, ratings = zip(*points, strict=True)
+        ax.plot(steps, ratings, lw=1, drawstyle="steps-post", label=f"#{uid}")
+    ax.set_xlabel("environment step")
+    ax.set_ylabel("ELO rating")
+    ax.set_title("candidate goal ratings")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def plot_learning_curves(
+    runs: dict[str, Sequence[Path]], path: Path, keys: Sequence[str] = ("eval/success",),
+    title: str = "",
+) -> None:
+    """Mean (and min-max band over seeds) of each key against env steps, one line per label."""
+    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=True):
+        for label, run_dirs in runs.items():
+            series = []
+            for run_dir in run_dirs:
+                rows = [r for r in read_metrics(run_dir) if r.get(key) is not None]
+                series.append({r["step"]: r[key] for r in rows})
+            steps = sorted(set().union(*series)) if series else []
+            if not steps:
+                continue
+            values = [[s[t] for s in series if t in s] for t in steps]
+            mean = [sum(v) / len(v) for v in values]
+            ax.plot(steps, mean, label=label)
+            if len(run_dirs) > 1:
+                ax.fill_between(steps, [min(v) for v in values], [max(v) for v in values], alpha=0.2)
+        ax.set_xlabel("environment step")
+        ax.set_ylabel(key)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

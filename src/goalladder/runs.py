@@ -1,0 +1,131 @@
+"""The run directory: what a run is, where it stands, and how it resumes.
+
+Layout of ``runs/<env>/<method>/seed<k>/``::
+
+    config.json        the resolved configuration (no secrets: keys live in the environment)
+    meta.json          command line, git commit, package versions, host
+    metrics.jsonl      one JSON object per log line
+    tb/                TensorBoard events
+    checkpoint.pt      the latest checkpoint, replaced atomically
+    frames.u8          the replay's frames, memory-mapped (image-reward methods)
+    goals/             goal-buffer pictures and the rating plot (GoalLadder)
+    vlm_queries.jsonl  the judge's query log (real VLM judges)
+    summary.json       final and best evaluation success, steps, wall time
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import torch
+
+CHECKPOINT = "checkpoint.pt"
+PACKAGES = ("goalladder", "torch", "numpy", "gymnasium", "metaworld", "mujoco", "google-genai",
+            "openai", "anthropic")
+
+
+class RunDirError(Exception):
+    """The run directory cannot be used (one-line message)."""
+
+
+def prepare_run_dir(path: Path) -> Path:
+    """Create the run directory and prove it is writable, before any compute."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as error:
+        raise RunDirError(f"run directory {path} is not writable: {error.strerror}") from error
+    return path
+
+
+def to_jsonable(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, float) and value == float("inf"):
+        return "inf"
+    return value
+
+
+def write_json_atomic(path: Path, payload: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(to_jsonable(payload), indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def git_commit() -> str | None:
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5, check=False)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def package_versions() -> dict[str, str | None]:
+    versions: dict[str, str | None] = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def write_run_metadata(run_dir: Path, config: Any) -> None:
+    write_json_atomic(run_dir / "config.json", config)
+    write_json_atomic(run_dir / "meta.json", {
+        "argv": sys.argv,
+        "git_commit": git_commit(),
+        "packages": package_versions(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    })
+
+
+def save_checkpoint(run_dir: Path, state: dict[str, Any]) -> None:
+    """Write the checkpoint to a temporary file, fsync it, then rename over the old one:
+    a crash at any moment leaves either the previous checkpoint or the new one, whole."""
+    path = run_dir / CHECKPOINT
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as handle:
+        torch.save(state, handle)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(run_dir: Path) -> dict[str, Any] | None:
+    path = run_dir / CHECKPOINT
+    if not path.exists():
+        return None
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def clear_run(run_dir: Path) -> None:
+    """``--fresh``: forget everything a previous run left in the directory."""
+    for name in (CHECKPOINT, "metrics.jsonl", "summary.json", "frames.u8", "vlm_queries.jsonl"):
+        (run_dir / name).unlink(missing_ok=True)
+    for sub in ("tb", "goals"):
+        folder = run_dir / sub
+        if folder.is_dir():
+            for item in sorted(folder.rglob("*"), reverse=True):
+                item.unlink() if item.is_file() else item.rmdir()
+            folder.rmdir()

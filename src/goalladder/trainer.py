@@ -1,0 +1,307 @@
+"""The one training loop, handed its parts ready-made.
+
+Read it next to the paper's Algorithm 1: collect a step with the SAC policy and store it, let
+the reward source do its periodic work (discovery and ranking every K steps, a new target and
+a relabelled replay every L steps, the encoder's update), then update SAC. Every method runs
+this same loop; they differ only in the reward source.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from goalladder.config import TrainConfig
+from goalladder.monitor import MetricsLogger, ProgressBar
+from goalladder.reward_source import RewardSource
+from goalladder.rl.pretrain import RunningStd, state_entropy_reward
+from goalladder.rl.replay import ReplayBuffer
+from goalladder.rl.sac import SAC
+from goalladder.runs import save_checkpoint, write_json_atomic
+
+
+@dataclass
+class EvalResult:
+    success: float
+    episode_return: float
+    successes: list[float] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+
+
+def evaluate(
+    agent: SAC,
+    env: gym.Env,
+    episodes: int,
+    *,
+    seed: int,
+    success_rule: str,
+    device: torch.device,
+    record: bool = False,
+) -> EvalResult:
+    """Deterministic-policy episodes with the environment's own reward and ending.
+
+    An episode's success is the max of ``info["success"]`` over its steps for Metaworld (as
+    the peers report it) and for MountainCar (the flag ends it), and the success of its last
+    state for CartPole, whose start state is already upright.
+    """
+    successes, returns, frames = [], [], []
+    for episode in range(episodes):
+        obs, info = env.reset(seed=seed + episode)
+        done, total, hits = False, 0.0, []
+        if record and episode == 0:
+            frames.append(env.render())
+        while not done:
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
+            action = agent.act(obs_t, sample=False)[0].cpu().numpy()
+            obs, reward, terminated, truncated, info = env.step(action)
+            total += float(reward)
+            hits.append(float(info["success"]))
+            done = terminated or truncated
+            if record and episode == 0:
+                frames.append(env.render())
+        successes.append(max(hits) if success_rule == "max" else hits[-1])
+        returns.append(total)
+    return EvalResult(float(np.mean(successes)), float(np.mean(returns)), successes, frames)
+
+
+class _Timers:
+    """Wall time per phase of the step, for the log's time breakdown."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, phase: str) -> Iterator[None]:
+        start = time.perf_counter()
+        yield
+        self.seconds[phase] += time.perf_counter() - start
+
+    def add(self, phases: dict[str, float]) -> None:
+        for phase, seconds in phases.items():
+            self.seconds[phase] += seconds
+
+    def drain(self, steps: int) -> dict[str, float]:
+        """Milliseconds per env step by phase since the last drain."""
+        out = {f"time/{k}_ms": 1000.0 * v / max(steps, 1) for k, v in self.seconds.items()}
+        self.seconds.clear()
+        return out
+
+
+class Trainer:
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        *,
+        env: gym.Env,
+        eval_env: gym.Env,
+        agent: SAC,
+        replay: ReplayBuffer,
+        reward_source: RewardSource,
+        run_dir: Path,
+        device: torch.device,
+        success_rule: str,
+    ) -> None:
+        self.cfg, self.env, self.eval_env = cfg, env, eval_env
+        self.agent, self.replay, self.reward = agent, replay, reward_source
+        self.run_dir, self.device, self.success_rule = run_dir, device, success_rule
+        self.rng = np.random.default_rng(cfg.seed)
+        self.step = 0
+        self.episode = 0
+        self.best_eval_success = float("nan")
+        self.last_eval: EvalResult | None = None
+        self.wall_time_s = 0.0
+        self.entropy_stats = RunningStd()
+        self.pretrain_done = cfg.pretrain_steps == 0
+        self.timers = _Timers()
+        self._stop_requested = False
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "episode": self.episode,
+            "agent": self.agent.state_dict(),
+            "replay": self.replay.state_dict(),
+            "reward_source": self.reward.state_dict(),
+            "rng": {
+                "numpy": self.rng.bit_generator.state,
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            },
+            "best_eval_success": self.best_eval_success,
+            "last_eval": None if self.last_eval is None else
+            (self.last_eval.success, self.last_eval.episode_return),
+            "wall_time_s": self.wall_time_s,
+            "entropy_stats": vars(self.entropy_stats).copy(),
+            "pretrain_done": self.pretrain_done,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.step, self.episode = int(state["step"]), int(state["episode"])
+        self.agent.load_state_dict(state["agent"])
+        self.replay.load_state_dict(state["replay"])
+        self.reward.load_state_dict(state["reward_source"])
+        self.rng.bit_generator.state = state["rng"]["numpy"]
+        torch.set_rng_state(state["rng"]["torch"])
+        if state["rng"]["cuda"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+        self.best_eval_success = float(state["best_eval_success"])
+        if state["last_eval"] is not None:
+            self.last_eval = EvalResult(*state["last_eval"])
+        self.wall_time_s = float(state["wall_time_s"])
+        vars(self.entropy_stats).update(state["entropy_stats"])
+        self.pretrain_done = bool(state["pretrain_done"])
+
+    def checkpoint(self) -> None:
+        with self.timers("checkpoint"):
+            save_checkpoint(self.run_dir, self.state_dict())
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _policy_action(self, obs: np.ndarray) -> np.ndarray:
+        if self.step < self.cfg.seed_steps:
+            low, high = self.env.action_space.low, self.env.action_space.high  # type: ignore[attr-defined]
+            return self.rng.uniform(low, high).astype(np.float32)
+        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+        return self.agent.act(obs_t, sample=True)[0].cpu().numpy()
+
+    def _update_agent(self) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        batch = self.replay.sample(cfg.sac.batch_size)
+        pretraining = self.step < cfg.seed_steps + cfg.pretrain_steps
+        if pretraining:
+            # PEBBLE: explore by maximising state entropy before any reward is trusted.
+            stored = self.replay._mirror["obs"][: len(self.replay)]
+            batch.reward = state_entropy_reward(batch.next_obs, stored, cfg.pretrain_knn,
+                                                self.entropy_stats)
+        elif not self.pretrain_done:
+            self.agent.reset_critic()
+            self.pretrain_done = True
+        return self.agent.update(batch)
+
+    def _install_signal_handlers(self) -> Callable[[], None]:
+        def request_stop(signum: int, frame: FrameType | None) -> None:
+            self._stop_requested = True
+
+        previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
+        return lambda: [signal.signal(s, h) for s, h in previous.items()]  # type: ignore[func-returns-value]
+
+    def train(self, logger: MetricsLogger) -> dict[str, Any]:
+        cfg = self.cfg
+        bar = ProgressBar(cfg.steps, self.step, cfg.progress_bar, f"{cfg.env.name}/{cfg.method}")
+        restore_signals = self._install_signal_handlers()
+        # A resumed run starts a fresh episode; the stored transitions are intact.
+        obs, info = self.env.reset(seed=cfg.seed + self.episode)
+        episode_start, episode_return, hits = self.replay.total_added, 0.0, []
+        last_log_time, last_log_step = time.perf_counter(), self.step
+        run_start = time.perf_counter() - self.wall_time_s
+        train_metrics: dict[str, torch.Tensor] = {}
+        episode_metrics: dict[str, float] = {}
+        try:
+            while self.step < cfg.steps and not self._stop_requested:
+                # Collect one step with the current policy and store it.
+                with self.timers("act"):
+                    action = self._policy_action(obs)
+                with self.timers("env"):
+                    next_obs, env_reward, terminated, truncated, info = self.env.step(action)
+                frame = None
+                if self.reward.needs_frames:
+                    with self.timers("render"):
+                        frame = self.env.render()
+                with self.timers("reward"):
+                    reward, latent = self.reward.reward_of_new(float(env_reward), frame)
+                self.replay.add(obs, action, reward, next_obs, bool(terminated),
+                                env_reward=float(env_reward), episode=self.episode, frame=frame,
+                                latent=latent, progress=float(info["progress"]))
+                self.step += 1
+                episode_return += float(env_reward)
+                hits.append(float(info["success"]))
+                obs = next_obs
+                if terminated or truncated:
+                    indices = np.arange(episode_start, self.replay.total_added) % self.replay.capacity
+                    self.reward.on_episode_end(self.replay, indices)
+                    success = max(hits) if self.success_rule == "max" else hits[-1]
+                    episode_metrics = {"train/episode_return": episode_return,
+                                       "train/episode_success": success,
+                                       "train/episodes": self.episode + 1}
+                    self.episode += 1
+                    obs, info = self.env.reset(seed=cfg.seed + self.episode)
+                    episode_start, episode_return, hits = self.replay.total_added, 0.0, []
+
+                # Discovery and ranking every K steps, a new target + relabel every L steps.
+                self.timers.add(self.reward.after_step(self.step, self.replay))
+
+                # Train.
+                if self.step >= cfg.seed_steps:
+                    with self.timers("sac"):
+                        train_metrics = self._update_agent()
+                bar.update()
+
+                if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
+                    self._evaluate()
+                    bar.show(success=self.last_eval.success if self.last_eval else float("nan"))
+                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                    now = time.perf_counter()
+                    steps = self.step - last_log_step
+                    steps_per_s = steps / max(now - last_log_time, 1e-9)
+                    last_log_time, last_log_step = now, self.step
+                    row = self._log_row(steps, steps_per_s, train_metrics, episode_metrics)
+                    logged = logger.log(self.step, row)
+                    bar.show(**{"sps": f"{steps_per_s:.0f}"})
+                    if "vlm/queries" in logged:
+                        bar.show(queries=int(logged["vlm/queries"]))
+                if self.step % cfg.checkpoint_every == 0:
+                    self.wall_time_s = time.perf_counter() - run_start
+                    self.checkpoint()
+        finally:
+            restore_signals()
+            self.wall_time_s = time.perf_counter() - run_start
+            bar.close()
+            self.checkpoint()
+        return self.summary()
+
+    def _evaluate(self) -> None:
+        with self.timers("eval"):
+            self.last_eval = evaluate(self.agent, self.eval_env, self.cfg.eval_episodes,
+                                      seed=self.cfg.seed + 1_000_000 + self.step,
+                                      success_rule=self.success_rule, device=self.device)
+        success = self.last_eval.success
+        if not np.isfinite(self.best_eval_success) or success > self.best_eval_success:
+            self.best_eval_success = success
+
+    def _log_row(self, steps: int, steps_per_s: float, train_metrics: dict[str, torch.Tensor],
+                 episode_metrics: dict[str, float]) -> dict[str, Any]:
+        row: dict[str, Any] = {"time/steps_per_s": steps_per_s}
+        if self.last_eval is not None:
+            row["eval/success"] = self.last_eval.success
+            row["eval/return"] = self.last_eval.episode_return
+        row.update(train_metrics)  # tensors: the only host sync of the update path
+        row.update(episode_metrics)
+        row.update(self.reward.metrics())
+        row.update(self.timers.drain(steps))
+        return row
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "final_eval_success": None if self.last_eval is None else self.last_eval.success,
+            "final_eval_return": None if self.last_eval is None else self.last_eval.episode_return,
+            "best_eval_success": None if not np.isfinite(self.best_eval_success)
+            else self.best_eval_success,
+            "steps": self.step,
+            "episodes": self.episode,
+            "wall_time_s": self.wall_time_s,
+            "reward": self.reward.metrics(),
+        }
+
+    def write_summary(self) -> None:
+        write_json_atomic(self.run_dir / "summary.json", self.summary())
