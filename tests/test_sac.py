@@ -69,8 +69,9 @@ def test_update_changes_parameters_and_target_follows_slowly():
     assert set(metrics) >= {"train/critic_loss", "train/actor_loss", "train/alpha"}
     assert all(not torch.equal(a, b) for a, b in zip(before, agent.critic.parameters()))
     # update 0 refreshes the target: it moves by tau of the gap, not to the online weights
-    for t0, t1, online in zip(target_before, agent.critic_target.parameters(),
-                              agent.critic.parameters()):
+    for t0, t1, online in zip(
+        target_before, agent.critic_target.parameters(), agent.critic.parameters()
+    ):
         expected = t0 + 0.005 * (online.detach() - t0)
         assert torch.allclose(t1, expected, atol=1e-6)
 
@@ -117,15 +118,24 @@ def test_replay_wraps_and_samples_stored_rows():
 
 
 def test_replay_state_round_trip_with_memmapped_frames(tmp_path):
-    replay = ReplayBuffer(8, OBS, ACT, frame_shape=(4, 4, 3), frame_path=tmp_path / "f.u8",
-                          latent_dim=3)
+    replay = ReplayBuffer(
+        8, OBS, ACT, frame_shape=(4, 4, 3), frame_path=tmp_path / "f.u8", latent_dim=3
+    )
     for i in range(5):
-        replay.add(np.full(OBS, i), np.zeros(ACT), 0.0, np.zeros(OBS), False,
-                   frame=np.full((4, 4, 3), i, dtype=np.uint8), latent=np.full(3, i))
+        replay.add(
+            np.full(OBS, i),
+            np.zeros(ACT),
+            0.0,
+            np.zeros(OBS),
+            False,
+            frame=np.full((4, 4, 3), i, dtype=np.uint8),
+            latent=np.full(3, i),
+        )
     state = replay.state_dict()
     assert state["frames"]["frames"] is None  # the memmap is its own file
-    again = ReplayBuffer(8, OBS, ACT, frame_shape=(4, 4, 3), frame_path=tmp_path / "f.u8",
-                         latent_dim=3)
+    again = ReplayBuffer(
+        8, OBS, ACT, frame_shape=(4, 4, 3), frame_path=tmp_path / "f.u8", latent_dim=3
+    )
     again.load_state_dict(state)
     assert again.total_added == 5
     assert np.array_equal(again.frames[:5], replay.frames[:5])

@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from goalladder.method.vae import ConvVAE, VAETrainer, default_channels, encode_mean, frames_to_input
+from goalladder.method.vae import (
+    ConvVAE,
+    VAETrainer,
+    default_channels,
+    encode_mean,
+    frames_to_input,
+)
 
 torch.set_num_threads(1)
 

@@ -65,12 +65,12 @@ DEFAULT_CAMERA = "corner"
 
 _NO_ACTION = np.zeros(4, dtype=np.float32)
 
-# Renderers still open at exit are closed before MuJoCo's GL teardown, which would
-# otherwise report an EGL error from the garbage collector.
+# Renderers still open at exit are closed before MuJoCo terminates the EGL display (its
+# exit hook is registered with the first GL context, so ours goes after it and runs
+# first); otherwise the garbage collector reports EGL errors at exit.
 _open_tasks: weakref.WeakSet[MetaworldTask] = weakref.WeakSet()
 
 
-@atexit.register
 def _close_open_renderers() -> None:
     for task in list(_open_tasks):
         task.close_renderer()
@@ -179,6 +179,9 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         if self.fast_render:
             model.vis.quality.offsamples = 0  # read when the GL context is created
         self._renderer = mujoco.Renderer(model, self.frame_size, self.frame_size)
+        if not _open_tasks:
+            atexit.unregister(_close_open_renderers)
+            atexit.register(_close_open_renderers)
         _open_tasks.add(self)
         return self._renderer
 

@@ -139,8 +139,12 @@ class RetryingJudge:
         answer.latency_s += waited
         return answer
 
-    def close(self) -> None:
+    def stop_waiting(self) -> None:
+        """Cut every backoff wait short (from now on): the pool is shutting down."""
         self._closed.set()
+
+    def close(self) -> None:
+        self.stop_waiting()
         self.inner.close()
 
 
@@ -320,7 +324,7 @@ class SwapDebiasJudge:
             extra={
                 "orders": [forward.verdict.name, back_verdict.name],
                 "swap_agree": agree,
-                "queries": _queries(forward) + _queries(backward),
+                "queries": provider_queries(forward) + provider_queries(backward),
                 "transport_error": bool(
                     forward.extra.get("transport_error") or backward.extra.get("transport_error")
                 ),
@@ -331,7 +335,7 @@ class SwapDebiasJudge:
         self.inner.close()
 
 
-def _queries(answer: Answer) -> int:
+def provider_queries(answer: Answer) -> int:
     """Provider queries behind an answer (a judge that does not say: 1, or 0 if cached)."""
     value = answer.extra.get("queries")
     return int(value) if isinstance(value, int | float) else (0 if answer.cached else 1)

@@ -1,0 +1,175 @@
+"""Runs judge queries concurrently so the training loop never waits on a VLM.
+
+The trainer ``submit``s queries with a tag (what the answer is for) and ``poll``s for finished
+ones between environment steps; ``wait_all`` drains at the end of a run. With
+``max_concurrency=0`` every query runs inline in ``submit`` (no threads): the simulated teacher
+answers in microseconds. A judge that raises is answered NO_DECISION, so training goes on.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
+
+from goalladder.judges.base import Answer, Judge, Query, Verdict
+from goalladder.judges.wrappers import BudgetJudge, TokenBucket, iter_judge_chain, provider_queries
+
+logger = logging.getLogger(__name__)
+
+Result = tuple[object, Query, Answer]
+
+_COUNTERS = (
+    "answers",
+    "queries",
+    "cached",
+    "first",
+    "second",
+    "no_decision",
+    "errors",
+    "transport_errors",
+    "budget_skipped",
+    "cost_usd",
+    "input_tokens",
+    "output_tokens",
+    "latency_s",
+)
+
+
+class JudgePool:
+    def __init__(
+        self, judge: Judge, *, max_concurrency: int = 4, requests_per_minute: float | None = None
+    ) -> None:
+        if max_concurrency < 0:
+            raise ValueError("max_concurrency must be >= 0")
+        self.judge = judge
+        self._bucket = TokenBucket(requests_per_minute) if requests_per_minute else None
+        self._executor = (
+            ThreadPoolExecutor(max_concurrency, thread_name_prefix="judge")
+            if max_concurrency > 0
+            else None
+        )
+        self._budget = next(
+            (link for link in iter_judge_chain(judge) if isinstance(link, BudgetJudge)), None
+        )
+        self._lock = threading.Lock()
+        # ticket -> future; a worker removes its ticket when its answer is recorded, so a
+        # finished future always has its result in ``_finished`` already.
+        self._pending: dict[int, Future[None] | None] = {}
+        self._tickets = itertools.count()
+        self._finished: list[Result] = []
+        self._counters = dict.fromkeys(_COUNTERS, 0.0)
+        self._closed = False
+
+    def submit(self, query: Query, tag: object = None) -> None:
+        """Queue ``query``; its answer comes back from :meth:`poll` with ``tag``."""
+        if self._closed:
+            raise RuntimeError("JudgePool is closed")
+        if self._executor is None:
+            self._finish(tag, query, self._run(query))
+            return
+        with self._lock:
+            ticket = next(self._tickets)
+            self._pending[ticket] = None
+        future = self._executor.submit(self._work, ticket, query, tag)
+        with self._lock:
+            if ticket in self._pending:
+                self._pending[ticket] = future
+
+    def poll(self) -> list[Result]:
+        """Answers finished since the last poll (never blocks)."""
+        with self._lock:
+            finished, self._finished = self._finished, []
+        return finished
+
+    def wait_all(self, timeout: float | None = None) -> list[Result]:
+        """Wait up to ``timeout`` seconds for every pending query, then :meth:`poll`."""
+        with self._lock:
+            pending = [future for future in self._pending.values() if future is not None]
+        if pending:
+            wait_futures(pending, timeout=timeout)
+        return self.poll()
+
+    @property
+    def budget_exhausted(self) -> bool:
+        return self._budget is not None and self._budget.exhausted
+
+    @property
+    def stats(self) -> dict[str, float]:
+        with self._lock:
+            stats = dict(self._counters)
+            stats["pending"] = float(len(self._pending))
+        stats["budget_exhausted"] = float(self.budget_exhausted)
+        return stats
+
+    def state_dict(self) -> dict[str, object]:
+        with self._lock:
+            state: dict[str, object] = {"counters": dict(self._counters)}
+        if self._budget is not None:
+            state["budget"] = self._budget.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        counters = state.get("counters", {})
+        with self._lock:
+            if isinstance(counters, dict):
+                for key in _COUNTERS:
+                    self._counters[key] = float(counters.get(key, 0.0))
+        budget = state.get("budget")
+        if self._budget is not None and isinstance(budget, dict):
+            self._budget.load_state_dict(budget)
+
+    def close(self) -> None:
+        """Cancel queued queries, cut retry waits short, finish running ones, close the judge."""
+        if self._closed:
+            return
+        self._closed = True
+        for link in iter_judge_chain(self.judge):
+            stop = getattr(link, "stop_waiting", None)
+            if callable(stop):
+                stop()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+        self.judge.close()
+
+    def _run(self, query: Query) -> Answer:
+        if self._bucket is not None:
+            self._bucket.acquire()
+        try:
+            return self.judge.judge(query)
+        except Exception as exc:  # a judge must not raise; if one does, training goes on
+            logger.exception("judge %s raised", self.judge.name)
+            return Answer(
+                Verdict.NO_DECISION,
+                error=f"judge raised {type(exc).__name__}: {exc}",
+                extra={"transport_error": True},
+            )
+
+    def _work(self, ticket: int, query: Query, tag: object) -> None:
+        self._finish(tag, query, self._run(query), ticket)
+
+    def _finish(self, tag: object, query: Query, answer: Answer, ticket: int | None = None) -> None:
+        with self._lock:
+            self._pending.pop(ticket, None)
+            self._count(answer)
+            self._finished.append((tag, query, answer))
+
+    def _count(self, answer: Answer) -> None:
+        counters = self._counters
+        counters["answers"] += 1
+        counters["queries"] += provider_queries(answer)
+        counters["cached"] += answer.cached
+        counters["first"] += answer.verdict == Verdict.FIRST
+        counters["second"] += answer.verdict == Verdict.SECOND
+        counters["no_decision"] += answer.verdict == Verdict.NO_DECISION
+        if answer.extra.get("budget_exhausted"):
+            counters["budget_skipped"] += 1
+        elif answer.error is not None:
+            counters["errors"] += 1
+            counters["transport_errors"] += bool(answer.extra.get("transport_error"))
+        counters["cost_usd"] += answer.cost_usd
+        counters["input_tokens"] += answer.input_tokens
+        counters["output_tokens"] += answer.output_tokens
+        counters["latency_s"] += answer.latency_s

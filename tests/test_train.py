@@ -1,0 +1,193 @@
+"""The command line as a user runs it: bad input, determinism, crash and resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from goalladder.cli import main, train_config_from_argv
+from goalladder.runner import prepare, run_training
+
+CLI = [sys.executable, "-m", "goalladder.cli"]
+DEBUG = ["--preset", "debug", "--no-progress-bar"]
+
+
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--env", "no-such-task"], "unknown env"),
+        (["train", "--env", "cartpole", "--instruction", " "], "instruction is empty"),
+        (["train", "--env", "cartpole", "--steps", "many"], "--steps"),
+        (["train", "--env", "cartpole", "--steps", "0"], "--steps must be positive"),
+        (["train", "--env", "cartpole", "--method", "telepathy"], "unknown method"),
+        (["train", "--env", "cartpole", "--sac.batch-size", "-1"], "batch-size"),
+        (["train", "--env", "cartpole", "--env.frame-size", "48"], "power of two"),
+        (["train", "--env", "cartpole", "--no-such-flag", "1"], "Unrecognized"),
+        (["train", "--env", "cartpole", "--run-dir", "/proc/forbidden/run"], "not writable"),
+        (["frobnicate"], "unknown command"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
+    result = run_cli(*args, timeout=60)
+    assert result.returncode == 2, result.stderr
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, result.stderr
+    assert message in lines[0]
+    assert not Path("runs/no-such-task").exists()
+
+
+def test_envs_lists_the_seven_tasks(capsys):
+    assert main(["envs"]) == 0
+    out = capsys.readouterr().out
+    for task in (
+        "cartpole",
+        "mountaincar",
+        "drawer-open",
+        "drawer-close",
+        "sweep-into",
+        "window-open",
+        "button-press-topdown",
+    ):
+        assert task in out
+    assert "is pole balanced upright" in out
+
+
+def strip_times(rows):
+    return [{k: v for k, v in row.items() if not k.startswith("time/")} for row in rows]
+
+
+def read_rows(run_dir: Path):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_same_seed_same_metrics(tmp_path):
+    rows = []
+    for name in ("a", "b"):
+        cfg = train_config_from_argv(
+            [
+                "--env",
+                "cartpole",
+                "--method",
+                "oracle",
+                *DEBUG,
+                "--steps",
+                "300",
+                "--run-dir",
+                str(tmp_path / name),
+            ]
+        )
+        run_training(cfg, prepare(cfg))
+        rows.append(strip_times(read_rows(tmp_path / name)))
+    assert rows[0] == rows[1]
+    assert len(rows[0]) == 3 and "train/critic_loss" in rows[0][-1]
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert set(summary) >= {"final_eval_success", "best_eval_success", "steps", "wall_time_s"}
+    assert summary["steps"] == 300
+
+
+def test_sigkill_then_rerun_resumes_from_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    args = [
+        "train",
+        "--env",
+        "cartpole",
+        "--method",
+        "goalladder",
+        *DEBUG,
+        "--steps",
+        "1500",
+        "--checkpoint-every",
+        "200",
+        "--log-every",
+        "100",
+        "--run-dir",
+        str(run_dir),
+    ]
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    process = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env
+    )
+    checkpoint = run_dir / "checkpoint.pt"
+    deadline = time.time() + 120
+    killed_at = None
+    while time.time() < deadline and process.poll() is None:
+        if checkpoint.exists():
+            state = torch.load(checkpoint, weights_only=False)
+            if state["step"] >= 600:
+                process.send_signal(signal.SIGKILL)
+                killed_at = state
+                break
+        time.sleep(0.2)
+    process.wait(timeout=30)
+    assert killed_at is not None, "the run never reached a checkpoint at step >= 600"
+    assert process.returncode == -signal.SIGKILL
+    saved = torch.load(checkpoint, weights_only=False)  # the last complete checkpoint
+    assert saved["step"] % 200 == 0
+
+    result = run_cli(*args, timeout=180)
+    assert result.returncode == 0, result.stderr[-2000:]
+    final = torch.load(checkpoint, weights_only=False)
+    assert final["step"] == 1500
+    assert final["replay"]["total_added"] == 1500
+    n = saved["replay"]["total_added"]
+    for key in ("obs", "action", "next_obs", "env_reward", "progress"):
+        assert (final["replay"][key][:n] == saved["replay"][key][:n]).all(), key
+    steps = [row["step"] for row in read_rows(run_dir)]
+    assert steps == sorted(set(steps)) and steps[-1] == 1500  # no duplicated log lines
+    assert json.loads((run_dir / "summary.json").read_text())["steps"] == 1500
+
+
+def test_rerun_of_a_finished_run_does_no_more_steps_and_fresh_starts_over(tmp_path):
+    base = [
+        "--env",
+        "cartpole",
+        "--method",
+        "oracle",
+        *DEBUG,
+        "--steps",
+        "200",
+        "--run-dir",
+        str(tmp_path),
+    ]
+    cfg = train_config_from_argv(base)
+    run_training(cfg, prepare(cfg))
+    first = read_rows(tmp_path)
+    cfg = train_config_from_argv(base)
+    assert run_training(cfg, prepare(cfg))["steps"] == 200
+    assert read_rows(tmp_path) == first
+    cfg = train_config_from_argv([*base, "--fresh"])
+    run_training(cfg, prepare(cfg))
+    assert strip_times(read_rows(tmp_path)) == strip_times(first)
+
+
+def test_eval_writes_a_video(tmp_path):
+    cfg = train_config_from_argv(
+        [
+            "--env",
+            "cartpole",
+            "--method",
+            "oracle",
+            *DEBUG,
+            "--steps",
+            "200",
+            "--run-dir",
+            str(tmp_path),
+        ]
+    )
+    run_training(cfg, prepare(cfg))
+    result = run_cli("eval", str(tmp_path), "--episodes", "2")
+    assert result.returncode == 0, result.stderr
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert 0.0 <= out["success"] <= 1.0 and len(out["successes"]) == 2
+    assert (tmp_path / "eval.gif").stat().st_size > 1000
