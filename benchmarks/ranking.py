@@ -138,10 +138,10 @@ def save_plot(results: dict, steps: np.ndarray, path: Path) -> None:
     fig, axes = plt.subplots(1, len(TEACHERS), figsize=(4 * len(TEACHERS), 3.4), sharey=True)
     for ax, teacher in zip(axes, TEACHERS, strict=True):
         for method in METHODS:
-            curves = np.array(results[teacher][method]["curves"])
-            mean, std = curves.mean(axis=0), curves.std(axis=0)
-            ax.plot(steps / 1000, mean, label=method)
-            ax.fill_between(steps / 1000, mean - std, mean + std, alpha=0.15)
+            mean = np.array(results[teacher][method]["curve_mean"])
+            std = np.array(results[teacher][method]["curve_std"])
+            ax.plot(steps / 1000, mean, label=method, linewidth=1.2)
+            ax.fill_between(steps / 1000, mean - std, mean + std, alpha=0.08)
         ax.set_title(f"teacher: {teacher}")
         ax.set_xlabel("environment steps (k)")
         ax.set_ylim(0, 1.05)
@@ -149,7 +149,7 @@ def save_plot(results: dict, steps: np.ndarray, path: Path) -> None:
     axes[0].set_ylabel("target progress / best reached")
     axes[-1].legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -181,11 +181,13 @@ def main(argv: list[str] | None = None) -> dict:
             results[teacher_name][method] = {
                 **summarise(curves),
                 "queries": int(np.mean([queries for _, queries in runs])),
-                "curves": curves.tolist(),
+                "final_per_seed": np.round(curves[:, -1], 4).tolist(),
+                "curve_mean": np.round(curves.mean(axis=0), 4).tolist(),
+                "curve_std": np.round(curves.std(axis=0), 4).tolist(),
             }
     elapsed = time.perf_counter() - started
-    steps = np.arange(1, len(results["mistake 0"]["elo-uniform"]["curves"][0]) + 1)
-    steps = steps * schedule.reward_every
+    boundaries = len(results["mistake 0"]["elo-uniform"]["curve_mean"])
+    steps = np.arange(1, boundaries + 1) * schedule.reward_every
 
     print(
         f"target progress / best reached after {sessions * schedule.feedback_every:,} steps "

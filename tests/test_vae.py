@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -33,7 +35,7 @@ def test_shapes(size):
         recon, mu, logvar = vae(frames(2, size))
     assert recon.shape == (2, 3, size, size)
     assert mu.shape == logvar.shape == (2, 16)
-    assert 0.0 <= float(recon.min()) and float(recon.max()) <= 1.0
+    assert float(recon.min()) >= 0.0 and float(recon.max()) <= 1.0
 
 
 def test_channels_follow_the_paper_table():
@@ -67,6 +69,10 @@ def test_input_conversion_is_scaled_and_channels_last():
     assert x.shape == (3, 3, 32, 32) and x.dtype == torch.float32
     assert x.is_contiguous(memory_format=torch.channels_last)
     assert float(x[1, 2, 5, 7]) == pytest.approx(batch[1, 5, 7, 2] / 255)
+    batch.flags.writeable = False  # e.g. a memory-mapped replay
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        torch.testing.assert_close(frames_to_input(batch, "cpu"), x)
 
 
 def test_loss_decreases_on_a_fixed_batch():

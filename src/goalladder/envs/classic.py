@@ -8,6 +8,7 @@ frame size; a frame only adds the pole, or the car.
 
 from __future__ import annotations
 
+import itertools
 import math
 from functools import lru_cache
 from typing import Any
@@ -44,8 +45,8 @@ def _pixel_grid(
 ) -> tuple[int, int, np.ndarray, np.ndarray] | None:
     """Pixel-centre coordinates of the canvas block covering the box [lo, hi] (col, row)."""
     height, width = canvas.shape[:2]
-    c0, r0 = max(int(math.floor(lo[0])) - 1, 0), max(int(math.floor(lo[1])) - 1, 0)
-    c1, r1 = min(int(math.ceil(hi[0])) + 1, width), min(int(math.ceil(hi[1])) + 1, height)
+    c0, r0 = max(math.floor(lo[0]) - 1, 0), max(math.floor(lo[1]) - 1, 0)
+    c1, r1 = min(math.ceil(hi[0]) + 1, width), min(math.ceil(hi[1]) + 1, height)
     if c0 >= c1 or r0 >= r1:
         return None
     cols = np.arange(c0, c1, dtype=np.float32) + 0.5
@@ -88,7 +89,7 @@ def draw_polyline(canvas: np.ndarray, points: np.ndarray, width: float, color: A
         return
     r0, c0, cols, rows = grid
     nearest = np.full(np.broadcast_shapes(cols.shape, rows.shape), np.inf, np.float32)
-    for start, end in zip(points[:-1], points[1:], strict=True):
+    for start, end in itertools.pairwise(points):
         direction = end - start
         length2 = max(float(direction @ direction), 1e-12)
         along = ((cols - start[0]) * direction[0] + (rows - start[1]) * direction[1]) / length2
@@ -97,6 +98,10 @@ def draw_polyline(canvas: np.ndarray, points: np.ndarray, width: float, color: A
         dy = rows - (start[1] + along * direction[1])
         np.minimum(nearest, np.sqrt(dx * dx + dy * dy), out=nearest)
     _blend(canvas, r0, c0, np.clip(half + 0.5 - nearest, 0.0, 1.0), color)
+
+
+def _box(left: float, bottom: float, right: float, top: float) -> np.ndarray:
+    return np.array([[left, bottom], [left, top], [right, top], [right, bottom]])
 
 
 def _rotate(points: np.ndarray, angle: float) -> np.ndarray:
@@ -188,14 +193,7 @@ def _cartpole_background(frame_size: int) -> np.ndarray:
     track = scene.to_pixels(np.array([[0.0, _TRACK_Y], [_CART_WINDOW, _TRACK_Y]]))
     draw_polyline(canvas, track, scene.line_width(1.0), BLACK)
     mid, half_w, half_h = _CART_WINDOW / 2, _CART_W / 2, _CART_H / 2
-    cart = np.array(
-        [
-            [mid - half_w, _TRACK_Y - half_h],
-            [mid - half_w, _TRACK_Y + half_h],
-            [mid + half_w, _TRACK_Y + half_h],
-            [mid + half_w, _TRACK_Y - half_h],
-        ]
-    )
+    cart = _box(mid - half_w, _TRACK_Y - half_h, mid + half_w, _TRACK_Y + half_h)
     fill_convex(canvas, scene.to_pixels(cart), BLACK)
     canvas.flags.writeable = False
     return canvas
@@ -205,8 +203,7 @@ def draw_cartpole(theta: float, frame_size: int) -> np.ndarray:
     scene = _Scene(_CART_WINDOW, frame_size)
     canvas = _cartpole_background(frame_size).copy()
     half = _POLE_W / 2
-    pole = np.array([[-half, -half], [-half, _POLE_LEN - half], [half, _POLE_LEN - half]])
-    pole = np.vstack([pole, [[half, -half]]])
+    pole = _box(-half, -half, half, _POLE_LEN - half)
     pivot = np.array([_CART_WINDOW / 2, _AXLE_Y])
     # Positive theta leans the pole towards +x, as in gymnasium.
     fill_convex(canvas, scene.to_pixels(_rotate(pole, -theta) + pivot), POLE_BROWN)
@@ -218,7 +215,7 @@ class ContinuousCartPoleEnv(gym.Env[np.ndarray, np.ndarray]):
     """CartPole with a continuous force, end stops instead of termination, reward -|theta|
     in degrees, success |theta| < 5 degrees. The frame follows the cart."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (gym's API)
 
     def __init__(self, frame_size: int = 64) -> None:
         self.render_mode = "rgb_array"
@@ -247,7 +244,7 @@ class ContinuousCartPoleEnv(gym.Env[np.ndarray, np.ndarray]):
         progress = self.angle_degrees_penalty()
         return Measurement(success=-progress < SUCCESS_DEGREES, progress=progress)
 
-    def render(self) -> np.ndarray:  # type: ignore[override]
+    def render(self) -> np.ndarray:
         return draw_cartpole(float(self.state[2]), self.frame_size)
 
 
@@ -280,7 +277,7 @@ def _mountaincar_background(frame_size: int) -> np.ndarray:
     foot = _hill_point(_MC_GOAL_X)
     top = foot + np.array([0.0, 50.0])
     draw_polyline(canvas, scene.to_pixels(np.stack([foot, top])), scene.line_width(1.0), BLACK)
-    flag = np.stack([top, top - [0.0, 10.0], top + [25.0, -5.0]])
+    flag = np.stack([top, top + np.array([0.0, -10.0]), top + np.array([25.0, -5.0])])
     fill_convex(canvas, scene.to_pixels(flag), FLAG_YELLOW)
     canvas.flags.writeable = False
     return canvas
@@ -292,7 +289,7 @@ def draw_mountaincar(position: float, frame_size: int) -> np.ndarray:
     tilt = math.cos(3 * position)
     base = _hill_point(position) + np.array([0.0, _CLEARANCE])
     half = _CAR_W / 2
-    body = np.array([[-half, 0.0], [-half, _CAR_H], [half, _CAR_H], [half, 0.0]])
+    body = _box(-half, 0.0, half, _CAR_H)
     fill_convex(canvas, scene.to_pixels(_rotate(body, tilt) + base), BLACK)
     wheels = _rotate(np.array([[_CAR_W / 4, 0.0], [-_CAR_W / 4, 0.0]]), tilt) + base
     for wheel in scene.to_pixels(wheels):
@@ -312,7 +309,7 @@ class MountainCarEnv(Continuous_MountainCarEnv):
         position = float(self.state[0])
         return Measurement(success=position >= self.goal_position, progress=position)
 
-    def render(self) -> np.ndarray:  # type: ignore[override]
+    def render(self) -> np.ndarray:
         return draw_mountaincar(float(self.state[0]), self.frame_size)
 
 

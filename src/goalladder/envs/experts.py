@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -24,8 +25,10 @@ def lqr_gain(
     size, eps = len(state_cost), 1e-5
     origin = np.zeros(size)
     a_matrix = np.stack(
-        [(step(origin + eps * unit, 0.0) - step(origin - eps * unit, 0.0)) / (2 * eps)
-         for unit in np.eye(size)],
+        [
+            (step(origin + eps * unit, 0.0) - step(origin - eps * unit, 0.0)) / (2 * eps)
+            for unit in np.eye(size)
+        ],
         axis=1,
     )
     b_matrix = ((step(origin, eps) - step(origin, -eps)) / (2 * eps))[:, None]
@@ -39,9 +42,7 @@ def lqr_gain(
 
 
 def _unclamped_cartpole_step(state: np.ndarray, action: float) -> np.ndarray:
-    return state + classic.TAU * classic.cartpole_derivatives(
-        state, classic.FORCE_SCALE * action
-    )
+    return state + classic.TAU * classic.cartpole_derivatives(state, classic.FORCE_SCALE * action)
 
 
 def cartpole_expert() -> Policy:
@@ -70,7 +71,8 @@ def metaworld_expert(name: str) -> Policy:
     # Metaworld warns when a policy's gains exceed the action range; we clip, as the env does.
     warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
 
-    policy = ENV_POLICY_MAP[f"{name}-v3"]()
+    policy_class: Any = ENV_POLICY_MAP[f"{name}-v3"]  # typed as the abstract base class
+    policy = policy_class()
 
     def act(obs: np.ndarray) -> np.ndarray:
         action = policy.get_action(np.asarray(obs, np.float64))
@@ -87,4 +89,3 @@ def expert_policy(env: gym.Env) -> Policy:
     if task.name == "mountaincar":
         return mountaincar_expert()
     return metaworld_expert(task.name)
-

@@ -117,6 +117,7 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         self._tasks = mt1_tasks(env_id, seed)
         inner.seed(seed)
         inner.set_task(self._tasks[0])
+        inner.render_mode = "rgb_array"  # we render ourselves; Metaworld's renderer stays unused
         super().__init__(inner)
         self.frame_size = frame_size
         self.randomize_layout = randomize_layout
@@ -129,10 +130,6 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         self._layout_rng = np.random.default_rng(seed)
         self._renderer: mujoco.Renderer | None = None
         self._last = Measurement(success=False, progress=float("nan"))
-
-    @property
-    def render_mode(self) -> str:
-        return "rgb_array"
 
     @property
     def sawyer(self) -> Any:
@@ -162,7 +159,7 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
     def measure(self) -> Measurement:
         return self._last
 
-    def render(self) -> np.ndarray:  # type: ignore[override]
+    def render(self) -> np.ndarray:
         renderer = self._renderer or self._make_renderer()
         data = self.sawyer.data
         renderer.update_scene(data, camera=self._camera_id)
@@ -196,6 +193,4 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
 
 
 def _measurement(info: dict[str, Any]) -> Measurement:
-    return Measurement(
-        success=bool(info["success"] > 0.5), progress=-float(info["obj_to_target"])
-    )
+    return Measurement(success=bool(info["success"] > 0.5), progress=-float(info["obj_to_target"]))

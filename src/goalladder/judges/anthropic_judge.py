@@ -99,7 +99,9 @@ class AnthropicJudge:
             return ProviderFailure(f"timeout after {self._timeout_s:g}s", retryable=True)
         if isinstance(exc, anthropic.APIConnectionError):
             cause = exc.__cause__ or exc
-            return ProviderFailure(redact(f"connection error: {cause}", self._api_key), retryable=True)
+            return ProviderFailure(
+                redact(f"connection error: {cause}", self._api_key), retryable=True
+            )
         return ProviderFailure(redact(f"{type(exc).__name__}: {exc}", self._api_key))
 
 

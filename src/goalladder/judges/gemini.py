@@ -111,7 +111,8 @@ class GeminiJudge:
         if isinstance(exc, genai_errors.APIError):
             headers = exc.response.headers if exc.response is not None else {}
             failure = status_failure(
-                exc.code, redact(str(exc.message or exc.status), self._api_key),
+                exc.code,
+                redact(str(exc.message or exc.status), self._api_key),
                 headers.get("retry-after"),
             )
             if failure.retry_after_s is None:
@@ -134,8 +135,8 @@ def _reply(response: types.GenerateContentResponse) -> ProviderReply:
     if not response.candidates:
         feedback = response.prompt_feedback
         reason = feedback.block_reason if feedback and feedback.block_reason else None
-        blocked = f"no candidates ({_enum_name(reason)})" if reason else "no candidates"
-        return ProviderReply("", input_tokens, output_tokens, blocked=blocked)
+        why = f"no candidates ({_enum_name(reason)})" if reason else "no candidates"
+        return ProviderReply("", input_tokens, output_tokens, blocked=why)
     candidate = response.candidates[0]
     parts = candidate.content.parts if candidate.content and candidate.content.parts else []
     text = "".join(part.text for part in parts if part.text and not part.thought)

@@ -130,7 +130,9 @@ class OpenAICompatibleJudge:
             return ProviderFailure(f"timeout after {self._timeout_s:g}s", retryable=True)
         if isinstance(exc, openai.APIConnectionError):
             cause = exc.__cause__ or exc
-            return ProviderFailure(redact(f"connection error: {cause}", self._api_key), retryable=True)
+            return ProviderFailure(
+                redact(f"connection error: {cause}", self._api_key), retryable=True
+            )
         return ProviderFailure(redact(f"{type(exc).__name__}: {exc}", self._api_key))
 
 

@@ -44,12 +44,15 @@ _VALUE_WORDS: dict[str, Verdict] = {
 
 _FILLER = r"(?:\*\*|[\s\"'`])*"
 _ANSWER_LABEL = re.compile(
-    r"\b(?:final\s+)?answer\b" + _FILLER + r"(?:is\b|[:=\-])?" + _FILLER
-    r"(?:image\s*)?([012])(?!\d)",
+    r"\b(?:final\s+)?answer\b"
+    + _FILLER
+    + r"(?:is\b|[:=\-])?"
+    + _FILLER
+    + r"(?:image\s*)?([012])(?!\d)"
 )
 # Decisive phrases, most specific first; the last match in the text is the conclusion.
 _DECISIVE = (
-    re.compile(r"\b(?:better|best|more\s+(?:fully\s+)?|most\s+)achieved\s+in\s+image\s*([12])\b"),
+    re.compile(r"\b(?:better|best|more(?:\s+fully)?|most)\s+achieved\s+in\s+image\s*([12])\b"),
     re.compile(
         r"\bimage\s*([12])\b\s*(?:\w+\s+){0,3}?(?:better|closer|superior|preferred|wins|"
         r"more\s+(?:upright|balanced|vertical|open|closed|complete|advanced|successful))\b"
@@ -125,7 +128,8 @@ def _parse_json(text: str) -> ParsedAnswer | None:
         return ParsedAnswer(
             Verdict.NO_DECISION, error=f"invalid answer value {found[key]!r}", rule="json"
         )
-    return ParsedAnswer(verdict, rule="json", reasoning=reasoning if isinstance(reasoning, str) else None)
+    text_reasoning = reasoning if isinstance(reasoning, str) else None
+    return ParsedAnswer(verdict, rule="json", reasoning=text_reasoning)
 
 
 def _answer_key(obj: dict[str, object]) -> str | None:
@@ -181,7 +185,8 @@ class ProviderReply:
 
 def reply_to_answer(reply: ProviderReply, *, latency_s: float, cost_usd: float) -> Answer:
     if reply.blocked is not None and not reply.text.strip():
-        parsed = ParsedAnswer(Verdict.NO_DECISION, error=f"blocked: {reply.blocked}", rule="blocked")
+        blocked = f"blocked: {reply.blocked}"
+        parsed = ParsedAnswer(Verdict.NO_DECISION, error=blocked, rule="blocked")
     else:
         parsed = parse_answer(reply.text)
     return Answer(

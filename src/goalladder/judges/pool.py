@@ -105,11 +105,16 @@ class JudgePool:
         return stats
 
     def state_dict(self) -> dict[str, object]:
+        """Counters, plus the state of every wrapped judge that has one (the budget spent,
+        the simulated teacher's random generator), for resuming a run."""
         with self._lock:
-            state: dict[str, object] = {"counters": dict(self._counters)}
-        if self._budget is not None:
-            state["budget"] = self._budget.state_dict()
-        return state
+            counters = dict(self._counters)
+        judges = [
+            {"type": type(link).__name__, "state": save()}
+            for link in iter_judge_chain(self.judge)
+            if callable(save := getattr(link, "state_dict", None))
+        ]
+        return {"counters": counters, "judges": judges}
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         counters = state.get("counters", {})
@@ -117,9 +122,17 @@ class JudgePool:
             if isinstance(counters, dict):
                 for key in _COUNTERS:
                     self._counters[key] = float(counters.get(key, 0.0))
-        budget = state.get("budget")
-        if self._budget is not None and isinstance(budget, dict):
-            self._budget.load_state_dict(budget)
+        saved = state.get("judges", [])
+        links = [
+            link
+            for link in iter_judge_chain(self.judge)
+            if callable(getattr(link, "load_state_dict", None))
+        ]
+        for entry in saved if isinstance(saved, list) else []:
+            match = next((link for link in links if type(link).__name__ == entry["type"]), None)
+            if match is not None:
+                links.remove(match)
+                match.load_state_dict(entry["state"])  # type: ignore[attr-defined]
 
     def close(self) -> None:
         """Cancel queued queries, cut retry waits short, finish running ones, close the judge."""
@@ -152,7 +165,8 @@ class JudgePool:
 
     def _finish(self, tag: object, query: Query, answer: Answer, ticket: int | None = None) -> None:
         with self._lock:
-            self._pending.pop(ticket, None)
+            if ticket is not None:
+                self._pending.pop(ticket, None)
             self._count(answer)
             self._finished.append((tag, query, answer))
 

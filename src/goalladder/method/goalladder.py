@@ -170,7 +170,8 @@ class GoalLadderReward:
         chunk = self.cfg.relabel_batch_size
         distances = torch.empty(n, device=self.device)
         for lo in range(0, n, chunk):
-            latents = encode_mean(self.encoder, replay.frames[lo:lo + chunk], batch_size=chunk)
+            hi = min(lo + chunk, n)
+            latents = encode_mean(self.encoder, replay.frames[lo:hi], batch_size=chunk)
             replay.latents[lo:lo + len(latents)] = latents.cpu().numpy()
             distances[lo:lo + len(latents)] = latent_distances(latents, self.target_latent)
         self.closeness.fit(distances)

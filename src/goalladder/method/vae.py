@@ -6,10 +6,11 @@ and for the log-variance, and a decoder that mirrors it with ConvTranspose layer
 Sigmoid output. For other frame sizes we keep the table's rule: log2(size / 4) stride-2 layers
 so the map still ends at 4x4, with the table's *first* channels (16 * 2**i, capped at 256),
 so 64 px uses 16, 32, 64, 128 and a 4x4x128 map (Linear 2048 -> 16). Taking the last channels
-instead (64, 128, 256, 256) would keep the 4096-wide linear layer but cost about 12x the
-compute per image at 64 px (87M vs 7M multiply-adds in the encoder) for a VAE that already
-takes most of a training step on CPU; the first layers keep the resolution-to-width ratio of
-the table and the parameter count small (about 0.4M at 64 px).
+instead (64, 128, 256, 256) would keep the 4096-wide linear layer but make a training step
+about 8x slower at 64 px (measured on one CPU thread, batch 128: 1.46 s against 0.17 s; 3.6M
+against 0.45M parameters), for a VAE that already takes most of an environment step's time.
+The first channels keep the table's width at each depth (its last ones would keep the width at
+each resolution); the cost decides.
 
 Loss. Reconstruction is the squared error summed over pixels and channels, KL is summed over
 latent dimensions, both averaged over the batch: loss = MSE_sum + beta * KL with beta = 0.1.
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import warnings
 from typing import Any
 
 import numpy as np
@@ -51,7 +53,10 @@ def frames_to_input(frames: FrameBatch, device: torch.device | str) -> torch.Ten
     The uint8 frames cross to the device first (a quarter of the bytes of float32); the
     NHWC -> NCHW permute of a contiguous tensor is already in channels_last layout.
     """
-    x = torch.as_tensor(frames)
+    with warnings.catch_warnings():
+        # Read-only arrays (a memory-mapped replay) are fine: the float() below copies.
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        x = torch.as_tensor(frames)
     if x.dtype != torch.uint8 or x.ndim != 4 or x.shape[-1] != 3:
         raise ValueError(f"frames must be (B, H, W, 3) uint8, got {tuple(x.shape)} {x.dtype}")
     x = x.to(device, non_blocking=True).permute(0, 3, 1, 2)
