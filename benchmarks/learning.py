@@ -44,39 +44,66 @@ def main() -> None:
     for method in args.methods:
         for seed in args.seeds:
             run_dir = Path("runs/bench") / args.env / method / f"seed{seed}"
-            argv = ["--env", args.env, "--method", method, "--preset", args.preset,
-                    "--seed", str(seed), "--run-dir", str(run_dir), *extra]
+            argv = [
+                "--env",
+                args.env,
+                "--method",
+                method,
+                "--preset",
+                args.preset,
+                "--seed",
+                str(seed),
+                "--run-dir",
+                str(run_dir),
+                *extra,
+            ]
             if args.steps is not None:
                 argv += ["--steps", str(args.steps)]
             cfg = train_config_from_argv(argv)
             summary = run_training(cfg, prepare(cfg))
             rows = read_metrics(run_dir)
             last = rows[-1] if rows else {}
-            results.append({
-                "env": args.env, "method": method, "seed": seed, **{
-                    k: summary[k] for k in ("final_eval_success", "best_eval_success", "steps",
-                                            "wall_time_s")},
-                "first_step_success_ge_threshold": first_step_reaching(
-                    rows, "eval/success", args.threshold),
-                "vlm_queries": last.get("vlm/queries"),
-                "steps_per_s": summary["steps"] / max(summary["wall_time_s"], 1e-9),
-            })
+            results.append(
+                {
+                    "env": args.env,
+                    "method": method,
+                    "seed": seed,
+                    **{
+                        k: summary[k]
+                        for k in ("final_eval_success", "best_eval_success", "steps", "wall_time_s")
+                    },
+                    "first_step_success_ge_threshold": first_step_reaching(
+                        rows, "eval/success", args.threshold
+                    ),
+                    "vlm_queries": last.get("vlm/queries"),
+                    "steps_per_s": summary["steps"] / max(summary["wall_time_s"], 1e-9),
+                }
+            )
             run_dirs.setdefault(method, []).append(run_dir)
             print(json.dumps(results[-1]), flush=True)
 
     args.out.mkdir(parents=True, exist_ok=True)
     stem = f"learning_{args.env}"
     (args.out / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
-    plot_learning_curves(run_dirs, args.out / f"{stem}.png",
-                         keys=("eval/success", "eval/return"), title=f"{args.env} ({args.preset})")
-    header = f"{'method':<12} {'seed':>4} {'final':>6} {'best':>6} {'first>=thr':>10} " \
-             f"{'steps':>8} {'wall s':>8} {'steps/s':>8} {'queries':>8}"
+    plot_learning_curves(
+        run_dirs,
+        args.out / f"{stem}.png",
+        keys=("eval/success", "eval/return"),
+        title=f"{args.env} ({args.preset})",
+    )
+    header = (
+        f"{'method':<12} {'seed':>4} {'final':>6} {'best':>6} {'first>=thr':>10} "
+        f"{'steps':>8} {'wall s':>8} {'steps/s':>8} {'queries':>8}"
+    )
     print(header)
     for r in results:
-        print(f"{r['method']:<12} {r['seed']:>4} {r['final_eval_success'] or 0:>6.2f} "
-              f"{r['best_eval_success'] or 0:>6.2f} {r['first_step_success_ge_threshold'] or '-':>10} "
-              f"{r['steps']:>8} {r['wall_time_s']:>8.0f} {r['steps_per_s']:>8.1f} "
-              f"{r['vlm_queries'] if r['vlm_queries'] is not None else '-':>8}")
+        first = r["first_step_success_ge_threshold"] or "-"
+        queries = r["vlm_queries"] if r["vlm_queries"] is not None else "-"
+        print(
+            f"{r['method']:<12} {r['seed']:>4} {r['final_eval_success'] or 0:>6.2f} "
+            f"{r['best_eval_success'] or 0:>6.2f} {first:>10} "
+            f"{r['steps']:>8} {r['wall_time_s']:>8.0f} {r['steps_per_s']:>8.1f} {queries:>8}"
+        )
 
 
 if __name__ == "__main__":

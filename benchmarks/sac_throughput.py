@@ -12,6 +12,7 @@ excluded); rounds alternate between the two so that machine noise hits both alik
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import tempfile
@@ -28,22 +29,57 @@ from goalladder.runner import prepare, run_training
 
 def ours(env: str, steps: int, batch: int, hidden: int, depth: int, lr: float, seed: int) -> float:
     with tempfile.TemporaryDirectory() as tmp:
-        argv = ["--env", env, "--method", "oracle", "--preset", "paper", "--steps", str(steps),
-                "--seed", str(seed), "--run-dir", tmp, "--fresh", "--no-progress-bar",
-                "--sac.batch-size", str(batch), "--sac.hidden-dim", str(hidden),
-                "--sac.hidden-depth", str(depth), "--sac.actor-lr", str(lr),
-                "--sac.critic-lr", str(lr), "--pretrain-steps", "0", "--log-every", "250",
-                "--eval-every", str(10 * steps), "--eval-episodes", "1",
-                "--checkpoint-every", str(10 * steps), "--device", "cpu"]
+        argv = [
+            "--env",
+            env,
+            "--method",
+            "oracle",
+            "--preset",
+            "paper",
+            "--steps",
+            str(steps),
+            "--seed",
+            str(seed),
+            "--run-dir",
+            tmp,
+            "--fresh",
+            "--no-progress-bar",
+            "--sac.batch-size",
+            str(batch),
+            "--sac.hidden-dim",
+            str(hidden),
+            "--sac.hidden-depth",
+            str(depth),
+            "--sac.actor-lr",
+            str(lr),
+            "--sac.critic-lr",
+            str(lr),
+            "--pretrain-steps",
+            "0",
+            "--log-every",
+            "250",
+            "--eval-every",
+            str(10 * steps),
+            "--eval-episodes",
+            "1",
+            "--checkpoint-every",
+            str(10 * steps),
+            "--device",
+            "cpu",
+        ]
         cfg = train_config_from_argv(argv)
         run_training(cfg, prepare(cfg))
-        rows = [r for r in read_metrics(Path(tmp)) if r["step"] > cfg.seed_steps + 250
-                and r["step"] < steps]
+        rows = [
+            r
+            for r in read_metrics(Path(tmp))
+            if r["step"] > cfg.seed_steps + 250 and r["step"] < steps
+        ]
         return statistics.median(r["time/steps_per_s"] for r in rows)
 
 
-def stable_baselines3(env_name: str, steps: int, batch: int, hidden: int, depth: int, lr: float,
-                      seed: int) -> float:
+def stable_baselines3(
+    env_name: str, steps: int, batch: int, hidden: int, depth: int, lr: float, seed: int
+) -> float:
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -58,15 +94,30 @@ def stable_baselines3(env_name: str, steps: int, batch: int, hidden: int, depth:
             return True
 
     env = make_env(env_name, seed=seed, frame_size=64)
-    model = SAC("MlpPolicy", env, learning_rate=lr, buffer_size=steps, learning_starts=1000,
-                batch_size=batch, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1,
-                ent_coef="auto_0.1", target_update_interval=2, seed=seed, device="cpu",
-                policy_kwargs={"net_arch": [hidden] * depth}, verbose=0)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=lr,
+        buffer_size=steps,
+        learning_starts=1000,
+        batch_size=batch,
+        tau=0.005,
+        gamma=0.99,
+        train_freq=1,
+        gradient_steps=1,
+        ent_coef="auto_0.1",
+        target_update_interval=2,
+        seed=seed,
+        device="cpu",
+        policy_kwargs={"net_arch": [hidden] * depth},
+        verbose=0,
+    )
     clock = Clock()
     model.learn(total_timesteps=steps, callback=clock)
     marks = sorted(clock.marks.items())
-    rates = [(b[0] - a[0]) / (b[1] - a[1]) for a, b in zip(marks, marks[1:], strict=False)
-             if a[0] > 1000 + 250 - 1]
+    rates = [
+        (b[0] - a[0]) / (b[1] - a[1]) for a, b in itertools.pairwise(marks) if a[0] > 1000 + 250 - 1
+    ]
     env.close()
     return statistics.median(rates)
 
@@ -90,11 +141,17 @@ def main() -> None:
         ours_rates.append(ours(*shape, seed=round_))
         torch.set_num_threads(args.threads)
         sb3_rates.append(stable_baselines3(*shape, seed=round_))
-        print(f"round {round_}: ours {ours_rates[-1]:.1f} steps/s, "
-              f"stable-baselines3 {sb3_rates[-1]:.1f} steps/s", flush=True)
+        print(
+            f"round {round_}: ours {ours_rates[-1]:.1f} steps/s, "
+            f"stable-baselines3 {sb3_rates[-1]:.1f} steps/s",
+            flush=True,
+        )
     result = {
-        "env": args.env, "batch": args.batch, "net": f"{args.hidden}x{args.depth}",
-        "threads": args.threads, "ours_steps_per_s": statistics.median(ours_rates),
+        "env": args.env,
+        "batch": args.batch,
+        "net": f"{args.hidden}x{args.depth}",
+        "threads": args.threads,
+        "ours_steps_per_s": statistics.median(ours_rates),
         "sb3_steps_per_s": statistics.median(sb3_rates),
     }
     result["ratio"] = result["ours_steps_per_s"] / result["sb3_steps_per_s"]

@@ -61,9 +61,7 @@ class LoopbackServer:
                 if reply.delay_s:
                     time.sleep(reply.delay_s)
                 payload = (
-                    reply.body
-                    if isinstance(reply.body, bytes)
-                    else json.dumps(reply.body).encode()
+                    reply.body if isinstance(reply.body, bytes) else json.dumps(reply.body).encode()
                 )
                 try:
                     self.send_response(reply.status)
@@ -84,7 +82,9 @@ class LoopbackServer:
         self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self._server.daemon_threads = True
         self._server.block_on_close = False
-        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+        self._thread = threading.Thread(
+            target=self._server.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True
+        )
         self._thread.start()
 
     @property

@@ -12,18 +12,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from goalladder.judges import (
-    JudgeConfig,
-    JudgeSetupError,
-    Observation,
-    Query,
-    Verdict,
-    build_judge_pool,
-    probe_judge,
-)
-from goalladder.judges.prompt import IMAGE_LABELS
-from goalladder.judges.query_log import QUERY_LOG_NAME
 from loopback_servers import (
     LoopbackServer,
     Recorded,
@@ -43,6 +31,18 @@ from loopback_servers import (
     openai_models,
     openai_text,
 )
+
+from goalladder.judges import (
+    JudgeConfig,
+    JudgeSetupError,
+    Observation,
+    Query,
+    Verdict,
+    build_judge_pool,
+    probe_judge,
+)
+from goalladder.judges.prompt import IMAGE_LABELS
+from goalladder.judges.query_log import QUERY_LOG_NAME
 
 SECRET = "sk-test-SECRET-key-0123456789"
 RED, BLUE, GREEN = (250, 10, 10), (10, 10, 250), (10, 250, 10)
@@ -235,7 +235,10 @@ def blocked_replies(kind: str) -> list[dict[str, Any]]:
     if kind == "gemini":
         return [gemini_text(None, finish="SAFETY"), gemini_blocked_prompt()]
     if kind == "openai":
-        return [openai_text(None, refusal="I can't help with that."), openai_text(None, "content_filter")]
+        return [
+            openai_text(None, refusal="I can't help with that."),
+            openai_text(None, "content_filter"),
+        ]
     return [anthropic_text(None, stop="refusal"), anthropic_text("", stop="refusal")]
 
 
@@ -268,7 +271,9 @@ def test_429_with_retry_after_then_success(provider, server) -> None:
 
 def test_500_storm_ends_in_no_decision_and_training_goes_on(provider, server) -> None:
     server.post(Reply(500, provider.error(500, "internal")))
-    [answer, second], stats = ask(config_for(provider, server, max_concurrency=1), query(), query())
+    [answer, _second], stats = ask(
+        config_for(provider, server, max_concurrency=1), query(), query()
+    )
     assert answer.verdict == Verdict.NO_DECISION
     assert answer.error is not None and "HTTP 500" in answer.error and "3 attempts" in answer.error
     assert answer.extra["transport_error"]

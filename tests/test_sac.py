@@ -67,10 +67,12 @@ def test_update_changes_parameters_and_target_follows_slowly():
     target_before = [p.detach().clone() for p in agent.critic_target.parameters()]
     metrics = agent.update(random_batch())
     assert set(metrics) >= {"train/critic_loss", "train/actor_loss", "train/alpha"}
-    assert all(not torch.equal(a, b) for a, b in zip(before, agent.critic.parameters()))
+    assert all(
+        not torch.equal(a, b) for a, b in zip(before, agent.critic.parameters(), strict=False)
+    )
     # update 0 refreshes the target: it moves by tau of the gap, not to the online weights
     for t0, t1, online in zip(
-        target_before, agent.critic_target.parameters(), agent.critic.parameters()
+        target_before, agent.critic_target.parameters(), agent.critic.parameters(), strict=False
     ):
         expected = t0 + 0.005 * (online.detach() - t0)
         assert torch.allclose(t1, expected, atol=1e-6)

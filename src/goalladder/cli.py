@@ -20,11 +20,11 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NoReturn, TypeVar
+from typing import Any, NoReturn, TypeVar, cast
 
 import tyro
 
-from goalladder.config import TrainConfig, preset_config
+from goalladder.config import Method, Preset, TrainConfig, preset_config
 from goalladder.judges.config import JudgeConfig
 
 T = TypeVar("T")
@@ -89,7 +89,7 @@ def train_config_from_argv(argv: list[str]) -> TrainConfig:
         fail(f"unknown method {method!r}; choose one of: goalladder, greedy, oracle")
     if preset not in ("debug", "cpu", "paper"):
         fail(f"unknown preset {preset!r}; choose one of: debug, cpu, paper")
-    default = preset_config(env, method, preset)  # type: ignore[arg-type]
+    default = preset_config(env, cast(Method, method), cast(Preset, preset))
     return parse_dataclass(TrainConfig, default, argv, "goalladder train")
 
 
@@ -120,10 +120,10 @@ class EvalConfig:
 
 def cmd_eval(argv: list[str]) -> int:
     from goalladder.envs import make_env
-    from goalladder.runner import resolve_device
+    from goalladder.rl.sac import SAC, SACConfig
+    from goalladder.runner import resolve_device, space_dim
     from goalladder.runs import load_checkpoint
     from goalladder.trainer import evaluate
-    from goalladder.rl.sac import SAC, SACConfig
 
     args = parse_dataclass(EvalConfig, EvalConfig(run_dir=Path(".")), argv, "goalladder eval")
     if not (args.run_dir / "config.json").exists() or not (args.run_dir / "checkpoint.pt").exists():
@@ -132,24 +132,40 @@ def cmd_eval(argv: list[str]) -> int:
     env_cfg, sac_fields = stored["env"], stored["sac"]
     sac_cfg = SACConfig(**{f.name: sac_fields[f.name] for f in dataclasses.fields(SACConfig)})
     device = resolve_device("auto")
-    env = make_env(env_cfg["name"], seed=stored["seed"], frame_size=max(env_cfg["frame_size"], 128),
-                   camera=env_cfg["camera"], randomize_layout=env_cfg["randomize_layout"],
-                   fast_render=env_cfg["fast_render"])
-    agent = SAC(env.observation_space.shape[0], env.action_space.shape[0], sac_cfg, device)  # type: ignore[index]
+    env = make_env(
+        env_cfg["name"],
+        seed=stored["seed"],
+        frame_size=max(env_cfg["frame_size"], 128),
+        camera=env_cfg["camera"],
+        randomize_layout=env_cfg["randomize_layout"],
+        fast_render=env_cfg["fast_render"],
+    )
+    agent = SAC(space_dim(env.observation_space), space_dim(env.action_space), sac_cfg, device)
     checkpoint = load_checkpoint(args.run_dir)
     assert checkpoint is not None
     agent.load_state_dict(checkpoint["agent"])
     rule = "last" if env_cfg["name"] == "cartpole" else "max"
-    result = evaluate(agent, env, args.episodes, seed=args.seed, success_rule=rule, device=device,
-                      record=args.video)
-    out: dict[str, Any] = {"run_dir": str(args.run_dir), "step": checkpoint["step"],
-                           "success": result.success, "return": result.episode_return,
-                           "successes": result.successes}
+    result = evaluate(
+        agent,
+        env,
+        args.episodes,
+        seed=args.seed,
+        success_rule=rule,
+        device=device,
+        record=args.video,
+    )
+    out: dict[str, Any] = {
+        "run_dir": str(args.run_dir),
+        "step": checkpoint["step"],
+        "success": result.success,
+        "return": result.episode_return,
+        "successes": result.successes,
+    }
     if args.video and result.frames:
         import imageio.v2 as imageio
 
         path = args.run_dir / "eval.gif"
-        imageio.mimsave(path, result.frames, duration=1 / 30, loop=0)
+        imageio.mimsave(path, list(result.frames), duration=1 / 30, loop=0)
         out["video"] = str(path)
     env.close()
     print(json.dumps(out))
@@ -160,10 +176,12 @@ def cmd_envs(argv: list[str]) -> int:
     from goalladder.envs import ENV_SPECS
 
     width = max(len(name) for name in ENV_SPECS)
-    print(f"{'task':<{width}}  suite      horizon  instruction (\"The goal ...\")")
+    print(f'{"task":<{width}}  suite      horizon  instruction ("The goal ...")')
     for spec in ENV_SPECS.values():
-        print(f"{spec.name:<{width}}  {spec.suite:<9}  {spec.max_episode_steps:>7}  "
-              f"{spec.instruction}")
+        print(
+            f"{spec.name:<{width}}  {spec.suite:<9}  {spec.max_episode_steps:>7}  "
+            f"{spec.instruction}"
+        )
     return 0
 
 
@@ -193,8 +211,9 @@ def cmd_calibrate(argv: list[str]) -> int:
         fail(f"unknown env {args.env!r}; choose one of: {', '.join(ENV_SPECS)}")
     if args.pairs <= 0:
         fail(f"--pairs must be positive, got {args.pairs}")
-    instruction = args.instruction if args.instruction is not None else \
-        ENV_SPECS[args.env].instruction
+    instruction = (
+        args.instruction if args.instruction is not None else ENV_SPECS[args.env].instruction
+    )
     if not instruction.strip():
         fail("the instruction is empty")
     out = args.out or Path("runs") / "calibrate" / args.env / args.judge.kind
@@ -205,10 +224,19 @@ def cmd_calibrate(argv: list[str]) -> int:
         fail(str(error))
     except OSError as error:
         fail(f"cannot write {out}: {error.strerror}")
+    if args.judge.teacher.progress_scale is None:
+        args.judge.teacher.progress_scale = ENV_SPECS[args.env].progress_scale
     pool = build_judge_pool(args.judge, run_dir=out, seed=args.seed)
     try:
-        report = run_calibration(args.env, pool, instruction, pairs=args.pairs, seed=args.seed,
-                                 frame_size=args.frame_size, out_dir=out)
+        report = run_calibration(
+            args.env,
+            pool,
+            instruction,
+            pairs=args.pairs,
+            seed=args.seed,
+            frame_size=args.frame_size,
+            out_dir=out,
+        )
     finally:
         pool.close()
     print(report.table())

@@ -120,14 +120,18 @@ def suite_of(env_name: str) -> Literal["gym", "metaworld"]:
     return "gym" if env_name in GYM_TASKS else "metaworld"
 
 
-def preset_config(env_name: str, method: Method = "goalladder", preset: Preset = "cpu") -> TrainConfig:
+def preset_config(
+    env_name: str, method: Method = "goalladder", preset: Preset = "cpu"
+) -> TrainConfig:
     """The defaults of a preset for an environment's suite."""
     gym = suite_of(env_name) == "gym"
     # PEBBLE's table: CartPole column for the Gym tasks, Metaworld column otherwise.
     paper_sac = (
         SACConfig(hidden_dim=1024, hidden_depth=2, actor_lr=5e-4, critic_lr=5e-4, batch_size=1024)
         if gym
-        else SACConfig(hidden_dim=256, hidden_depth=3, actor_lr=3e-4, critic_lr=3e-4, batch_size=512)
+        else SACConfig(
+            hidden_dim=256, hidden_depth=3, actor_lr=3e-4, critic_lr=3e-4, batch_size=512
+        )
     )
     paper_method = GoalLadderConfig(
         feedback_every=2000 if gym else 500, queries_per_feedback=5, target_update_every=5000

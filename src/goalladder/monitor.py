@@ -20,8 +20,11 @@ class MetricsLogger:
     def __init__(self, run_dir: Path, *, resume_step: int, tensorboard: bool = True) -> None:
         self.path = run_dir / "metrics.jsonl"
         if resume_step and self.path.exists():
-            kept = [line for line in self.path.read_text().splitlines()
-                    if line.strip() and json.loads(line).get("step", 0) <= resume_step]
+            kept = [
+                line
+                for line in self.path.read_text().splitlines()
+                if line.strip() and json.loads(line).get("step", 0) <= resume_step
+            ]
             self.path.write_text("".join(line + "\n" for line in kept))
         elif not resume_step:
             self.path.unlink(missing_ok=True)
@@ -53,8 +56,15 @@ class ProgressBar:
     """steps/s, last evaluation success, VLM queries and ETA."""
 
     def __init__(self, total: int, initial: int, enabled: bool, description: str) -> None:
-        self._bar = tqdm(total=total, initial=initial, disable=not enabled, desc=description,
-                         unit="step", dynamic_ncols=True, smoothing=0.05)
+        self._bar = tqdm(
+            total=total,
+            initial=initial,
+            disable=not enabled,
+            desc=description,
+            unit="step",
+            dynamic_ncols=True,
+            smoothing=0.05,
+        )
         self._fields: dict[str, str] = {}
 
     def update(self, n: int = 1) -> None:

@@ -62,19 +62,27 @@ def validate(cfg: TrainConfig) -> None:
     size = cfg.env.frame_size
     if cfg.uses_frames and (size < 32 or size > 256 or size & (size - 1)):
         raise ConfigError(f"--env.frame-size must be a power of two in [32, 256], got {size}")
-    positive = {"steps": cfg.steps, "eval-every": cfg.eval_every, "eval-episodes": cfg.eval_episodes,
-                "checkpoint-every": cfg.checkpoint_every, "log-every": cfg.log_every,
-                "sac.batch-size": cfg.sac.batch_size, "sac.hidden-dim": cfg.sac.hidden_dim,
-                "sac.hidden-depth": cfg.sac.hidden_depth}
+    positive = {
+        "steps": cfg.steps,
+        "eval-every": cfg.eval_every,
+        "eval-episodes": cfg.eval_episodes,
+        "checkpoint-every": cfg.checkpoint_every,
+        "log-every": cfg.log_every,
+        "sac.batch-size": cfg.sac.batch_size,
+        "sac.hidden-dim": cfg.sac.hidden_dim,
+        "sac.hidden-depth": cfg.sac.hidden_depth,
+    }
     if cfg.uses_frames:
         g = cfg.goalladder
-        positive |= {"goalladder.feedback-every": g.feedback_every,
-                     "goalladder.queries-per-feedback": g.queries_per_feedback,
-                     "goalladder.target-update-every": g.target_update_every,
-                     "goalladder.buffer-capacity": g.buffer_capacity,
-                     "goalladder.vae-batch-size": g.vae_batch_size,
-                     "goalladder.vae-update-every": g.vae_update_every,
-                     "goalladder.frame-capacity": g.frame_capacity}
+        positive |= {
+            "goalladder.feedback-every": g.feedback_every,
+            "goalladder.queries-per-feedback": g.queries_per_feedback,
+            "goalladder.target-update-every": g.target_update_every,
+            "goalladder.buffer-capacity": g.buffer_capacity,
+            "goalladder.vae-batch-size": g.vae_batch_size,
+            "goalladder.vae-update-every": g.vae_update_every,
+            "goalladder.frame-capacity": g.frame_capacity,
+        }
     for name, value in positive.items():
         if value <= 0:
             raise ConfigError(f"--{name} must be positive, got {value}")
@@ -100,11 +108,14 @@ def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
     new = to_jsonable(cfg)
     for key in ("method", "seed"):
         if old.get(key) != new.get(key):
-            raise ConfigError(f"{run_dir} holds a run with {key}={old.get(key)!r}; "
-                              "use --fresh or another --run-dir")
+            raise ConfigError(
+                f"{run_dir} holds a run with {key}={old.get(key)!r}; "
+                "use --fresh or another --run-dir"
+            )
     if old["env"]["name"] != cfg.env.name:
-        raise ConfigError(f"{run_dir} holds a run of {old['env']['name']!r}; "
-                          "use --fresh or another --run-dir")
+        raise ConfigError(
+            f"{run_dir} holds a run of {old['env']['name']!r}; use --fresh or another --run-dir"
+        )
 
 
 def prepare(cfg: TrainConfig) -> Path:
@@ -128,10 +139,35 @@ def build_reward_source(cfg: TrainConfig, run_dir: Path, device: torch.device) -
     method_cfg = cfg.goalladder
     if cfg.method == "greedy":
         method_cfg.greedy = True
+    if cfg.judge.teacher.progress_scale is None:
+        cfg.judge.teacher.progress_scale = ENV_SPECS[cfg.env.name].progress_scale
     pool = build_judge_pool(cfg.judge, run_dir=run_dir, seed=cfg.seed)
-    return GoalLadderReward(method_cfg, frame_size=cfg.env.frame_size,
-                            instruction=instruction_of(cfg), pool=pool, device=device,
-                            seed=cfg.seed, picture_dir=run_dir / "goals")
+    return GoalLadderReward(
+        method_cfg,
+        frame_size=cfg.env.frame_size,
+        instruction=instruction_of(cfg),
+        pool=pool,
+        device=device,
+        seed=cfg.seed,
+        picture_dir=run_dir / "goals",
+    )
+
+
+def make_env_of(cfg: TrainConfig) -> gym.Env:
+    e = cfg.env
+    return make_env(
+        e.name,
+        seed=cfg.seed,
+        frame_size=e.frame_size,
+        camera=e.camera,
+        randomize_layout=e.randomize_layout,
+        fast_render=e.fast_render,
+    )
+
+
+def space_dim(space: gym.Space) -> int:
+    assert space.shape is not None
+    return int(np.prod(space.shape))
 
 
 def build_trainer(cfg: TrainConfig, run_dir: Path) -> Trainer:
@@ -140,33 +176,47 @@ def build_trainer(cfg: TrainConfig, run_dir: Path) -> Trainer:
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     device = resolve_device(cfg.device)
-    env_kwargs = {"frame_size": cfg.env.frame_size, "camera": cfg.env.camera,
-                  "randomize_layout": cfg.env.randomize_layout, "fast_render": cfg.env.fast_render}
-    env = make_env(cfg.env.name, seed=cfg.seed, **env_kwargs)
-    eval_env = make_env(cfg.env.name, seed=cfg.seed, **env_kwargs)
+    env = make_env_of(cfg)
+    eval_env = make_env_of(cfg)
     reward_source = build_reward_source(cfg, run_dir, device)
-    agent = SAC(env.observation_space.shape[0], env.action_space.shape[0], cfg.sac,  # type: ignore[index]
-                device)
+    agent = SAC(
+        space_dim(env.observation_space),
+        space_dim(env.action_space),
+        cfg.sac,
+        device,
+    )
     if reward_source.learned and ENV_SPECS[cfg.env.name].terminates:
         if cfg.goalladder.terminal_rule == "fixed-length":
             env = ContinuePastTerminal(env)
         else:
             agent.absorbing_terminals = True
     capacity = cfg.replay_capacity or (
-        min(cfg.steps, cfg.goalladder.frame_capacity) if reward_source.needs_frames else cfg.steps)
+        min(cfg.steps, cfg.goalladder.frame_capacity) if reward_source.needs_frames else cfg.steps
+    )
     size = cfg.env.frame_size
     replay = ReplayBuffer(
-        capacity, env.observation_space.shape[0], env.action_space.shape[0],  # type: ignore[index]
+        capacity,
+        space_dim(env.observation_space),
+        space_dim(env.action_space),
         device=device,
         frame_shape=(size, size, 3) if reward_source.needs_frames else None,
         frame_path=run_dir / "frames.u8" if reward_source.needs_frames else None,
         latent_dim=reward_source.latent_dim,
     )
-    success_rule = "max" if suite_of(cfg.env.name) == "metaworld" or cfg.env.name == "mountaincar" \
-        else "last"
-    return Trainer(cfg, env=env, eval_env=eval_env, agent=agent, replay=replay,
-                   reward_source=reward_source, run_dir=run_dir, device=device,
-                   success_rule=success_rule)
+    success_rule = (
+        "max" if suite_of(cfg.env.name) == "metaworld" or cfg.env.name == "mountaincar" else "last"
+    )
+    return Trainer(
+        cfg,
+        env=env,
+        eval_env=eval_env,
+        agent=agent,
+        replay=replay,
+        reward_source=reward_source,
+        run_dir=run_dir,
+        device=device,
+        success_rule=success_rule,
+    )
 
 
 def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict[str, Any]:

@@ -28,8 +28,17 @@ from typing import Any
 import torch
 
 CHECKPOINT = "checkpoint.pt"
-PACKAGES = ("goalladder", "torch", "numpy", "gymnasium", "metaworld", "mujoco", "google-genai",
-            "openai", "anthropic")
+PACKAGES = (
+    "goalladder",
+    "torch",
+    "numpy",
+    "gymnasium",
+    "metaworld",
+    "mujoco",
+    "google-genai",
+    "openai",
+    "anthropic",
+)
 
 
 class RunDirError(Exception):
@@ -71,8 +80,14 @@ def write_json_atomic(path: Path, payload: Any) -> None:
 def git_commit() -> str | None:
     try:
         here = Path(__file__).resolve().parent
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
-                             text=True, timeout=5, check=False)
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         return None
@@ -90,14 +105,17 @@ def package_versions() -> dict[str, str | None]:
 
 def write_run_metadata(run_dir: Path, config: Any) -> None:
     write_json_atomic(run_dir / "config.json", config)
-    write_json_atomic(run_dir / "meta.json", {
-        "argv": sys.argv,
-        "git_commit": git_commit(),
-        "packages": package_versions(),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-    })
+    write_json_atomic(
+        run_dir / "meta.json",
+        {
+            "argv": sys.argv,
+            "git_commit": git_commit(),
+            "packages": package_versions(),
+            "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        },
+    )
 
 
 def save_checkpoint(run_dir: Path, state: dict[str, Any]) -> None:

@@ -55,12 +55,12 @@ def evaluate(
     the peers report it) and for MountainCar (the flag ends it), and the success of its last
     state for CartPole, whose start state is already upright.
     """
-    successes, returns, frames = [], [], []
+    successes, returns, frames = [], [], []  # type: list[float], list[float], list[np.ndarray]
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
         done, total, hits = False, 0.0, []
         if record and episode == 0:
-            frames.append(env.render())
+            frames.append(render_frame(env))
         while not done:
             obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
             action = agent.act(obs_t, sample=False)[0].cpu().numpy()
@@ -69,10 +69,16 @@ def evaluate(
             hits.append(float(info["success"]))
             done = terminated or truncated
             if record and episode == 0:
-                frames.append(env.render())
+                frames.append(render_frame(env))
         successes.append(max(hits) if success_rule == "max" else hits[-1])
         returns.append(total)
     return EvalResult(float(np.mean(successes)), float(np.mean(returns)), successes, frames)
+
+
+def render_frame(env: gym.Env) -> np.ndarray:
+    frame = env.render()
+    assert isinstance(frame, np.ndarray), "environments render rgb_array frames"
+    return frame
 
 
 class _Timers:
@@ -140,8 +146,9 @@ class Trainer:
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             },
             "best_eval_success": self.best_eval_success,
-            "last_eval": None if self.last_eval is None else
-            (self.last_eval.success, self.last_eval.episode_return),
+            "last_eval": None
+            if self.last_eval is None
+            else (self.last_eval.success, self.last_eval.episode_return),
             "wall_time_s": self.wall_time_s,
             "entropy_stats": vars(self.entropy_stats).copy(),
             "pretrain_done": self.pretrain_done,
@@ -182,8 +189,9 @@ class Trainer:
         if pretraining:
             # PEBBLE: explore by maximising state entropy before any reward is trusted.
             stored = self.replay._mirror["obs"][: len(self.replay)]
-            batch.reward = state_entropy_reward(batch.next_obs, stored, cfg.pretrain_knn,
-                                                self.entropy_stats)
+            batch.reward = state_entropy_reward(
+                batch.next_obs, stored, cfg.pretrain_knn, self.entropy_stats
+            )
         elif not self.pretrain_done:
             self.agent.reset_critic()
             self.pretrain_done = True
@@ -194,7 +202,12 @@ class Trainer:
             self._stop_requested = True
 
         previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
-        return lambda: [signal.signal(s, h) for s, h in previous.items()]  # type: ignore[func-returns-value]
+
+        def restore() -> None:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+        return restore
 
     def train(self, logger: MetricsLogger) -> dict[str, Any]:
         cfg = self.cfg
@@ -217,23 +230,36 @@ class Trainer:
                 frame = None
                 if self.reward.needs_frames:
                     with self.timers("render"):
-                        frame = self.env.render()
+                        frame = render_frame(self.env)
                 with self.timers("reward"):
                     reward, latent = self.reward.reward_of_new(float(env_reward), frame)
-                self.replay.add(obs, action, reward, next_obs, bool(terminated),
-                                env_reward=float(env_reward), episode=self.episode, frame=frame,
-                                latent=latent, progress=float(info["progress"]))
+                self.replay.add(
+                    obs,
+                    action,
+                    reward,
+                    next_obs,
+                    bool(terminated),
+                    env_reward=float(env_reward),
+                    episode=self.episode,
+                    frame=frame,
+                    latent=latent,
+                    progress=float(info["progress"]),
+                )
                 self.step += 1
                 episode_return += float(env_reward)
                 hits.append(float(info["success"]))
                 obs = next_obs
                 if terminated or truncated:
-                    indices = np.arange(episode_start, self.replay.total_added) % self.replay.capacity
+                    indices = (
+                        np.arange(episode_start, self.replay.total_added) % self.replay.capacity
+                    )
                     self.reward.on_episode_end(self.replay, indices)
                     success = max(hits) if self.success_rule == "max" else hits[-1]
-                    episode_metrics = {"train/episode_return": episode_return,
-                                       "train/episode_success": success,
-                                       "train/episodes": self.episode + 1}
+                    episode_metrics = {
+                        "train/episode_return": episode_return,
+                        "train/episode_success": success,
+                        "train/episodes": self.episode + 1,
+                    }
                     self.episode += 1
                     obs, info = self.env.reset(seed=cfg.seed + self.episode)
                     episode_start, episode_return, hits = self.replay.total_added, 0.0, []
@@ -272,15 +298,25 @@ class Trainer:
 
     def _evaluate(self) -> None:
         with self.timers("eval"):
-            self.last_eval = evaluate(self.agent, self.eval_env, self.cfg.eval_episodes,
-                                      seed=self.cfg.seed + 1_000_000 + self.step,
-                                      success_rule=self.success_rule, device=self.device)
+            self.last_eval = evaluate(
+                self.agent,
+                self.eval_env,
+                self.cfg.eval_episodes,
+                seed=self.cfg.seed + 1_000_000 + self.step,
+                success_rule=self.success_rule,
+                device=self.device,
+            )
         success = self.last_eval.success
         if not np.isfinite(self.best_eval_success) or success > self.best_eval_success:
             self.best_eval_success = success
 
-    def _log_row(self, steps: int, steps_per_s: float, train_metrics: dict[str, torch.Tensor],
-                 episode_metrics: dict[str, float]) -> dict[str, Any]:
+    def _log_row(
+        self,
+        steps: int,
+        steps_per_s: float,
+        train_metrics: dict[str, torch.Tensor],
+        episode_metrics: dict[str, float],
+    ) -> dict[str, Any]:
         row: dict[str, Any] = {"time/steps_per_s": steps_per_s}
         if self.last_eval is not None:
             row["eval/success"] = self.last_eval.success
@@ -295,7 +331,8 @@ class Trainer:
         return {
             "final_eval_success": None if self.last_eval is None else self.last_eval.success,
             "final_eval_return": None if self.last_eval is None else self.last_eval.episode_return,
-            "best_eval_success": None if not np.isfinite(self.best_eval_success)
+            "best_eval_success": None
+            if not np.isfinite(self.best_eval_success)
             else self.best_eval_success,
             "steps": self.step,
             "episodes": self.episode,

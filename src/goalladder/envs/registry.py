@@ -21,9 +21,14 @@ class EnvSpec:
     roboclip_prompt: str | None  # RoboCLIP was run on the Metaworld tasks only
     max_episode_steps: int
     terminates: bool  # True only where reaching the goal is a true terminal (mountaincar)
+    progress_scale: float = 1.0
+    """Typical span of ``progress`` over an episode (start state to goal), in its own units:
+    the simulated teacher's equality margin and rationality are relative to it."""
 
 
-def _metaworld(name: str, instruction: str, vlmrm: str, roboclip: str) -> EnvSpec:
+def _metaworld(
+    name: str, instruction: str, vlmrm: str, roboclip: str, progress_scale: float = 0.2
+) -> EnvSpec:
     return EnvSpec(
         name=name,
         suite="metaworld",
@@ -32,6 +37,7 @@ def _metaworld(name: str, instruction: str, vlmrm: str, roboclip: str) -> EnvSpe
         roboclip_prompt=roboclip,
         max_episode_steps=500,
         terminates=False,
+        progress_scale=progress_scale,
     )
 
 
@@ -46,6 +52,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
             roboclip_prompt=None,
             max_episode_steps=100,
             terminates=False,
+            progress_scale=30.0,  # degrees: the angle's clamp
         ),
         EnvSpec(
             name="mountaincar",
@@ -55,6 +62,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
             roboclip_prompt=None,
             max_episode_steps=999,
             terminates=True,
+            progress_scale=1.0,  # position: valley floor (-0.52) to flag (0.45)
         ),
         _metaworld(
             "drawer-open",
@@ -85,6 +93,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
             "of the robotic arm is to press the red button into the orange box",
             "pressed button",
             "robot pressing red button",
+            progress_scale=0.1,  # the button starts ~0.09 from pressed
         ),
     )
 }

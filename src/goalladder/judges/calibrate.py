@@ -96,8 +96,10 @@ class CalibrationReport:
             ("  better image second", _pct(self.accuracy_better_second)),
             ("no-decision rate", _pct(self.no_decision_rate)),
             ("position bias P(1)-P(2)", f"{self.position_bias:+.3f}"),
-            ("  better image first", f"{self.position_bias_better_first:+.3f}"),
-            ("  better image second", f"{self.position_bias_better_second:+.3f}"),
+            (
+                "  better first / second",
+                f"{self.position_bias_better_first:+.3f} / {self.position_bias_better_second:+.3f}",
+            ),
             ("order agreement", _pct(self.order_agreement)),
             ("errors (transport)", f"{self.errors} ({self.transport_errors})"),
             ("cached answers", str(self.cached)),

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from goalladder.judges.errors import JudgeSetupError
 from goalladder.judges.simulated import TeacherConfig
 
 JudgeKind = Literal["simulated", "gemini", "openai", "anthropic"]
@@ -103,6 +104,26 @@ class JudgeConfig:
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     """The simulated teacher's noise (kind=simulated only)."""
 
+    def __post_init__(self) -> None:
+        problems = [
+            message
+            for failed, message in (
+                (self.timeout_s <= 0, "timeout_s must be positive"),
+                (self.max_retries < 0, "max_retries must be >= 0"),
+                (self.retry_base_delay_s < 0, "retry_base_delay_s must be >= 0"),
+                (self.max_concurrency < 0, "max_concurrency must be >= 0"),
+                (self.min_image_size < 1, "min_image_size must be >= 1"),
+                (self.max_output_tokens < 1, "max_output_tokens must be >= 1"),
+                (
+                    self.requests_per_minute is not None and self.requests_per_minute <= 0,
+                    "requests_per_minute must be positive (or None)",
+                ),
+            )
+            if failed
+        ]
+        if problems:
+            raise JudgeSetupError("judge config: " + "; ".join(problems))
+
     def resolved_model(self) -> str:
         """The model name actually used ("simulated" for the simulated teacher)."""
         if self.kind == "simulated":
@@ -118,6 +139,46 @@ class JudgeConfig:
         return (
             default_in if self.usd_per_mtok_input is None else self.usd_per_mtok_input,
             default_out if self.usd_per_mtok_output is None else self.usd_per_mtok_output,
+        )
+
+
+@dataclass(frozen=True)
+class ProviderSettings:
+    """What every provider judge reads from a :class:`JudgeConfig`."""
+
+    provider: str
+    model: str
+    base_url: str | None
+    timeout_s: float
+    min_image_size: int
+    structured_output: bool
+    max_output_tokens: int
+    price_usd_per_mtok: tuple[float, float] | None
+
+    @classmethod
+    def of(cls, config: JudgeConfig) -> ProviderSettings:
+        return cls(
+            provider=config.kind,
+            model=config.resolved_model(),
+            base_url=config.base_url,
+            timeout_s=config.timeout_s,
+            min_image_size=config.min_image_size,
+            structured_output=config.structured_output,
+            max_output_tokens=config.max_output_tokens,
+            price_usd_per_mtok=config.price_usd_per_mtok(),
+        )
+
+    @property
+    def judge_name(self) -> str:
+        return f"{self.provider}/{self.model}"
+
+    @property
+    def cache_identity(self) -> str:
+        """Everything that changes the request, so answers to different requests never mix."""
+        return (
+            f"{self.provider}|{self.model}|{self.base_url or ''}"
+            f"|structured={self.structured_output}|min_image_size={self.min_image_size}"
+            f"|max_output_tokens={self.max_output_tokens}"
         )
 
 

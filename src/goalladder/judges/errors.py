@@ -11,6 +11,7 @@ from __future__ import annotations
 import email.utils
 import time
 from dataclasses import dataclass
+from types import ModuleType
 
 from goalladder.judges.base import Answer, Verdict
 
@@ -85,6 +86,35 @@ def redact(text: str, secret: str | None) -> str:
     if not secret or len(secret) < 4:
         return text
     return text.replace(secret, "***")
+
+
+def sdk_failure(
+    exc: Exception, sdk: ModuleType, *, secret: str, timeout_s: float
+) -> ProviderFailure:
+    """A failure from an exception of the ``openai`` or ``anthropic`` SDK (both generated from
+    the same template: ``APIStatusError``, ``APITimeoutError``, ``APIConnectionError``)."""
+    if isinstance(exc, sdk.APIStatusError):
+        return status_failure(
+            exc.status_code,
+            redact(_status_message(exc), secret),
+            exc.response.headers.get("retry-after"),
+        )
+    if isinstance(exc, sdk.APITimeoutError):
+        return ProviderFailure(f"timeout after {timeout_s:g}s", retryable=True)
+    if isinstance(exc, sdk.APIConnectionError):
+        cause = exc.__cause__ or exc
+        return ProviderFailure(redact(f"connection error: {cause}", secret), retryable=True)
+    return ProviderFailure(redact(f"{type(exc).__name__}: {exc}", secret))
+
+
+def _status_message(exc: Exception) -> str:
+    """``type: message`` from an error body ``{"error": {"type": ..., "message": ...}}``."""
+    body = getattr(exc, "body", None)
+    inner = body.get("error", body) if isinstance(body, dict) else None
+    if isinstance(inner, dict) and isinstance(inner.get("message"), str):
+        kind = inner.get("type")
+        return f"{kind}: {inner['message']}" if isinstance(kind, str) else inner["message"]
+    return str(getattr(exc, "message", exc))
 
 
 def budget_exhausted_answer() -> Answer:

@@ -17,10 +17,10 @@ from google.genai import errors as genai_errors
 from google.genai import types
 
 from goalladder.judges.base import Answer, Query
-from goalladder.judges.config import JudgeConfig
+from goalladder.judges.config import JudgeConfig, ProviderSettings
 from goalladder.judges.errors import ProviderFailure, redact, status_failure
 from goalladder.judges.parse import ProviderReply, call_and_parse
-from goalladder.judges.prompt import IMAGE_LABELS, build_prompt, encode_frame_png
+from goalladder.judges.prompt import message_parts
 
 _ANSWER_SCHEMA = types.Schema(
     type=types.Type.OBJECT,
@@ -41,44 +41,37 @@ _ANSWERED = {types.FinishReason.STOP, types.FinishReason.MAX_TOKENS}
 
 class GeminiJudge:
     def __init__(self, config: JudgeConfig, api_key: str) -> None:
-        self._model = config.resolved_model()
+        self.settings = ProviderSettings.of(config)
         self._api_key = api_key
-        self._base_url = config.base_url
-        self._min_image_size = config.min_image_size
-        self._structured = config.structured_output
-        self._price = config.price_usd_per_mtok()
-        self._timeout_s = config.timeout_s
         self._client = genai.Client(
             api_key=api_key,
             http_options=types.HttpOptions(
                 base_url=config.base_url, timeout=max(1, round(config.timeout_s * 1000))
             ),
         )
+        structured = config.structured_output
         self._generation = types.GenerateContentConfig(
             temperature=0,
             max_output_tokens=config.max_output_tokens,
-            response_mime_type="application/json" if self._structured else None,
-            response_schema=_ANSWER_SCHEMA if self._structured else None,
+            response_mime_type="application/json" if structured else None,
+            response_schema=_ANSWER_SCHEMA if structured else None,
         )
 
     @property
     def name(self) -> str:
-        return f"gemini/{self._model}"
+        return self.settings.judge_name
 
     @property
     def cache_identity(self) -> str:
-        return (
-            f"gemini|{self._model}|{self._base_url or ''}|structured={self._structured}"
-            f"|min_image_size={self._min_image_size}"
-        )
+        return self.settings.cache_identity
 
     def judge(self, query: Query) -> Answer:
-        return call_and_parse(lambda: self._request(query), self._price)
+        return call_and_parse(lambda: self._request(query), self.settings.price_usd_per_mtok)
 
     def probe(self) -> None:
         """A free call that fails like a query would: no key, bad URL, unknown model."""
         try:
-            self._client.models.get(model=self._model)
+            self._client.models.get(model=self.settings.model)
         except Exception as exc:
             raise self._failure(exc) from exc
 
@@ -87,21 +80,14 @@ class GeminiJudge:
 
     def _request(self, query: Query) -> ProviderReply:
         contents: list[Any] = [
-            IMAGE_LABELS[0],
-            types.Part.from_bytes(
-                data=encode_frame_png(query.first.frame, self._min_image_size),
-                mime_type="image/png",
-            ),
-            IMAGE_LABELS[1],
-            types.Part.from_bytes(
-                data=encode_frame_png(query.second.frame, self._min_image_size),
-                mime_type="image/png",
-            ),
-            build_prompt(query.instruction),
+            part
+            if isinstance(part, str)
+            else types.Part.from_bytes(data=part, mime_type="image/png")
+            for part in message_parts(query, self.settings.min_image_size)
         ]
         try:
             response = self._client.models.generate_content(
-                model=self._model, contents=contents, config=self._generation
+                model=self.settings.model, contents=contents, config=self._generation
             )
         except Exception as exc:
             raise self._failure(exc) from exc
@@ -119,7 +105,7 @@ class GeminiJudge:
                 failure.retry_after_s = _retry_delay_s(exc.details)
             return failure
         if isinstance(exc, httpx2.TimeoutException):
-            return ProviderFailure(f"timeout after {self._timeout_s:g}s", retryable=True)
+            return ProviderFailure(f"timeout after {self.settings.timeout_s:g}s", retryable=True)
         if isinstance(exc, httpx2.TransportError):
             message = redact(f"connection error: {exc}", self._api_key)
             return ProviderFailure(message, retryable=True)

@@ -17,39 +17,30 @@ from typing import Any
 import openai
 
 from goalladder.judges.base import Answer, Query
-from goalladder.judges.config import JudgeConfig
-from goalladder.judges.errors import ProviderFailure, redact, status_failure
+from goalladder.judges.config import JudgeConfig, ProviderSettings
+from goalladder.judges.errors import ProviderFailure, sdk_failure
 from goalladder.judges.parse import ProviderReply, call_and_parse
-from goalladder.judges.prompt import ANSWER_SCHEMA, IMAGE_LABELS, build_prompt, encode_frame_png
+from goalladder.judges.prompt import ANSWER_SCHEMA, message_parts
 
 
 class OpenAICompatibleJudge:
     def __init__(self, config: JudgeConfig, api_key: str) -> None:
-        self._model = config.resolved_model()
+        self.settings = ProviderSettings.of(config)
         self._api_key = api_key
-        self._base_url = config.base_url
-        self._min_image_size = config.min_image_size
-        self._structured = config.structured_output
-        self._max_output_tokens = config.max_output_tokens
-        self._price = config.price_usd_per_mtok()
-        self._timeout_s = config.timeout_s
         self._client = openai.OpenAI(
             api_key=api_key, base_url=config.base_url, timeout=config.timeout_s, max_retries=0
         )
 
     @property
     def name(self) -> str:
-        return f"openai/{self._model}"
+        return self.settings.judge_name
 
     @property
     def cache_identity(self) -> str:
-        return (
-            f"openai|{self._model}|{self._base_url or ''}|structured={self._structured}"
-            f"|min_image_size={self._min_image_size}"
-        )
+        return self.settings.cache_identity
 
     def judge(self, query: Query) -> Answer:
-        return call_and_parse(lambda: self._request(query), self._price)
+        return call_and_parse(lambda: self._request(query), self.settings.price_usd_per_mtok)
 
     def probe(self) -> None:
         """List the served models (free) and check ours is among them; a server without a
@@ -61,12 +52,10 @@ class OpenAICompatibleJudge:
             return
         except Exception as exc:
             raise self._failure(exc) from exc
-        if not any(_same_model(self._model, served_id) for served_id in served):
-            shown = ", ".join(served[:10]) + (", ..." if len(served) > 10 else "")
-            raise ProviderFailure(
-                f"model {self._model!r} is not among the server's models ({shown or 'none'})",
-                status=404,
-            )
+        if not any(_same_model(self.settings.model, served_id) for served_id in served):
+            shown = ", ".join(served[:10]) + (", ..." if len(served) > 10 else "") or "none"
+            model = self.settings.model
+            raise ProviderFailure(f"model {model!r} is not among the served models ({shown})", 404)
 
     def close(self) -> None:
         self._client.close()
@@ -74,7 +63,7 @@ class OpenAICompatibleJudge:
     def _probe_by_completion(self) -> None:
         try:
             self._client.chat.completions.create(
-                model=self._model,
+                model=self.settings.model,
                 messages=[{"role": "user", "content": "Reply with OK."}],
                 max_tokens=1,
             )
@@ -83,24 +72,20 @@ class OpenAICompatibleJudge:
 
     def _request(self, query: Query) -> ProviderReply:
         content: list[Any] = [
-            {"type": "text", "text": IMAGE_LABELS[0]},
-            _image_part(encode_frame_png(query.first.frame, self._min_image_size)),
-            {"type": "text", "text": IMAGE_LABELS[1]},
-            _image_part(encode_frame_png(query.second.frame, self._min_image_size)),
-            {"type": "text", "text": build_prompt(query.instruction)},
+            _part(part) for part in message_parts(query, self.settings.min_image_size)
         ]
         options: dict[str, Any] = {}
-        if self._structured:
+        if self.settings.structured_output:
             options["response_format"] = {
                 "type": "json_schema",
                 "json_schema": {"name": "comparison", "schema": ANSWER_SCHEMA, "strict": True},
             }
         try:
             completion = self._client.chat.completions.create(
-                model=self._model,
+                model=self.settings.model,
                 messages=[{"role": "user", "content": content}],
                 temperature=0,
-                max_tokens=self._max_output_tokens,
+                max_tokens=self.settings.max_output_tokens,
                 **options,
             )
         except Exception as exc:
@@ -120,36 +105,16 @@ class OpenAICompatibleJudge:
         return ProviderReply(text, input_tokens or 0, output_tokens or 0, blocked=blocked)
 
     def _failure(self, exc: Exception) -> ProviderFailure:
-        if isinstance(exc, openai.APIStatusError):
-            return status_failure(
-                exc.status_code,
-                redact(_error_message(exc), self._api_key),
-                exc.response.headers.get("retry-after"),
-            )
-        if isinstance(exc, openai.APITimeoutError):
-            return ProviderFailure(f"timeout after {self._timeout_s:g}s", retryable=True)
-        if isinstance(exc, openai.APIConnectionError):
-            cause = exc.__cause__ or exc
-            return ProviderFailure(
-                redact(f"connection error: {cause}", self._api_key), retryable=True
-            )
-        return ProviderFailure(redact(f"{type(exc).__name__}: {exc}", self._api_key))
+        return sdk_failure(exc, openai, secret=self._api_key, timeout_s=self.settings.timeout_s)
 
 
-def _image_part(png: bytes) -> dict[str, Any]:
-    data_url = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+def _part(part: str | bytes) -> dict[str, Any]:
+    if isinstance(part, str):
+        return {"type": "text", "text": part}
+    data_url = "data:image/png;base64," + base64.b64encode(part).decode("ascii")
     return {"type": "image_url", "image_url": {"url": data_url}}
-
-
-def _error_message(exc: openai.APIStatusError) -> str:
-    body = exc.body
-    if isinstance(body, dict):
-        inner = body.get("error", body)
-        if isinstance(inner, dict) and isinstance(inner.get("message"), str):
-            return inner["message"]
-    return str(exc.message)
 
 
 def _same_model(wanted: str, served: str) -> bool:
     """Ollama serves a model asked for as "llava" under the id "llava:latest"."""
-    return served in (wanted, f"{wanted}:latest") or served.removesuffix(":latest") == wanted
+    return served.removesuffix(":latest") == wanted.removesuffix(":latest")

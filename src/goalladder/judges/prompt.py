@@ -13,6 +13,8 @@ import io
 import numpy as np
 from PIL import Image
 
+from goalladder.judges.base import Query
+
 # Part of every cache key: change it whenever the wording or the answer format changes.
 PROMPT_VERSION = "goalladder-v1"
 
@@ -47,6 +49,18 @@ ANSWER_SCHEMA: dict[str, object] = {
 def build_prompt(instruction: str) -> str:
     """The paper's template with the task's instruction, e.g. "is pole balanced upright"."""
     return _TEMPLATE.format(instruction=instruction.strip().rstrip("."))
+
+
+def message_parts(query: Query, min_image_size: int) -> list[str | bytes]:
+    """The message of a query in order: label, PNG, label, PNG, prompt (text is ``str``,
+    images are PNG ``bytes``); each provider wraps the parts in its own JSON."""
+    return [
+        IMAGE_LABELS[0],
+        encode_frame_png(query.first.frame, min_image_size),
+        IMAGE_LABELS[1],
+        encode_frame_png(query.second.frame, min_image_size),
+        build_prompt(query.instruction),
+    ]
 
 
 def upscale_factor(height: int, width: int, min_image_size: int) -> int:

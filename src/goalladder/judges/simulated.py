@@ -82,13 +82,14 @@ class TeacherConfig:
     """Bradley-Terry beta on the scaled progress difference; inf is perfectly rational."""
     position_bias: float | None = None
     """In [-1, 1]: lean to FIRST (> 0) or SECOND (< 0) when unsure (None: the preset's)."""
-    progress_scale: float = 1.0
-    """Progress differences are divided by this before the margin and rationality apply."""
+    progress_scale: float | None = None
+    """Progress differences are divided by this before the margin and rationality apply
+    (None: the task's typical progress span when the trainer sets the teacher up, else 1)."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {get_args(TeacherPreset)}, got {self.preset}")
-        if not self.progress_scale > 0:
+        if self.progress_scale is not None and not self.progress_scale > 0:
             raise ValueError(f"progress_scale must be positive, got {self.progress_scale}")
         values = self.resolved()
         for name in ("mistake_rate", "no_decision_rate"):
@@ -111,7 +112,8 @@ class TeacherConfig:
 
     def resolved(self) -> dict[str, float]:
         """Concrete numbers after applying the preset."""
-        return {**PRESETS[self.preset], **self.overrides(), "progress_scale": self.progress_scale}
+        scale = 1.0 if self.progress_scale is None else self.progress_scale
+        return {**PRESETS[self.preset], **self.overrides(), "progress_scale": scale}
 
 
 def _sigmoid(x: float) -> float:
@@ -153,8 +155,8 @@ class SimulatedTeacher:
     def name(self) -> str:
         """``simulated/<preset>``, with explicit overrides appended so caches keep them apart."""
         overrides = self.config.overrides()
-        if self.config.progress_scale != 1.0:
-            overrides["progress_scale"] = self.config.progress_scale
+        if self._scale != 1.0:
+            overrides["progress_scale"] = self._scale
         if not overrides:
             return f"simulated/{self.config.preset}"
         settings = ",".join(f"{k}={v:g}" for k, v in sorted(overrides.items()))

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -92,8 +92,9 @@ class GoalLadderReward:
         self.latest_episode = indices
         if len(self.goals) == 0:
             # Algorithm 1: the candidate buffer starts with random observations.
-            picks = self.rng.choice(indices, size=min(len(indices), self.cfg.queries_per_feedback),
-                                    replace=False)
+            picks = self.rng.choice(
+                indices, size=min(len(indices), self.cfg.queries_per_feedback), replace=False
+            )
             frames = [np.array(replay.frames[int(i)]) for i in picks]  # type: ignore[index]
             self.goals.seed_with(frames, [float(replay.progress[i]) for i in picks], step=0)
 
@@ -105,8 +106,7 @@ class GoalLadderReward:
         cfg = self.cfg
         if step % cfg.feedback_every == 0 and self.latest_episode is not None and len(self.goals):
             self._discover(replay, step)
-            self._apply_answers(step)  # inline judges answer at once: rank with the newcomers
-            self._rank()
+            self._rank()  # with an inline judge the newcomers are already in the buffer
             self._apply_answers(step)
         timings["judge"] = time.perf_counter() - start
 
@@ -124,30 +124,37 @@ class GoalLadderReward:
 
     def _discover(self, replay: ReplayBuffer, step: int) -> None:
         assert self.latest_episode is not None and replay.frames is not None
-        top = self.goals.top.observation()
         picks = self.rng.choice(self.latest_episode, size=self.cfg.queries_per_feedback)
         for index in picks:
             frame = np.array(replay.frames[int(index)])
             seen = Observation(frame=frame, progress=float(replay.progress[index]))
-            self.pool.submit(Query(first=top, second=seen, instruction=self.instruction),
-                             tag=(DISCOVERY, step))
+            # Against the top goal as it stands now: in greedy mode the previous answer may
+            # already have replaced it (answers of an inline judge are applied at once).
+            top = self.goals.top.observation()
+            self.pool.submit(
+                Query(first=top, second=seen, instruction=self.instruction), tag=(DISCOVERY,)
+            )
+            self._apply_answers(step)
 
     def _rank(self) -> None:
         for a, b in self.goals.sample_pairs(self.cfg.queries_per_feedback):
-            query = Query(first=a.observation(), second=b.observation(),
-                          instruction=self.instruction)
+            query = Query(
+                first=a.observation(), second=b.observation(), instruction=self.instruction
+            )
             self.pool.submit(query, tag=(RANKING, a.uid, b.uid))
 
     def _apply_answers(self, step: int) -> None:
         for tag, query, answer in self.pool.poll():
-            if tag[0] == DISCOVERY:
+            kind, *uids = cast(tuple, tag)
+            if kind == DISCOVERY:
                 seen = query.second
-                added = self.goals.discovery_outcome(seen.frame, seen.progress, step,
-                                                     answer.verdict)
+                added = self.goals.discovery_outcome(
+                    seen.frame, seen.progress, step, answer.verdict
+                )
                 self.admitted += added is not None
-            elif self.goals.get(tag[1]) is not None and self.goals.get(tag[2]) is not None:
-                # Either candidate may have been pruned while its comparison was in flight.
-                self.goals.apply_ranking(tag[1], tag[2], answer.verdict, step=step)
+            else:
+                # A no-op for a candidate pruned while its comparison was in flight.
+                self.goals.apply_ranking(uids[0], uids[1], answer.verdict, step=step)
 
     def update_target(self, step: int, replay: ReplayBuffer) -> None:
         """Prune, refresh the reward encoder, take the top goal as target, relabel everything."""
@@ -172,8 +179,8 @@ class GoalLadderReward:
         for lo in range(0, n, chunk):
             hi = min(lo + chunk, n)
             latents = encode_mean(self.encoder, replay.frames[lo:hi], batch_size=chunk)
-            replay.latents[lo:lo + len(latents)] = latents.cpu().numpy()
-            distances[lo:lo + len(latents)] = latent_distances(latents, self.target_latent)
+            replay.latents[lo : lo + len(latents)] = latents.cpu().numpy()
+            distances[lo : lo + len(latents)] = latent_distances(latents, self.target_latent)
         self.closeness.fit(distances)
         rewards = self.closeness(distances).cpu().numpy()
         replay.set_rewards(rewards)
@@ -181,9 +188,11 @@ class GoalLadderReward:
         elapsed = time.perf_counter() - start
         progress = replay.progress[:n]
         finite = np.isfinite(progress)
-        corr = (float(np.corrcoef(rewards[finite], progress[finite])[0, 1])
-                if finite.sum() > 2 and rewards[finite].std() > 0 and progress[finite].std() > 0
-                else float("nan"))
+        corr = (
+            float(np.corrcoef(rewards[finite], progress[finite])[0, 1])
+            if finite.sum() > 2 and rewards[finite].std() > 0 and progress[finite].std() > 0
+            else float("nan")
+        )
         self._last_relabel = {
             "reward/mean": float(rewards.mean()),
             "reward/max": float(rewards.max()),
@@ -197,8 +206,13 @@ class GoalLadderReward:
         out: dict[str, float] = {f"vlm/{k}": float(v) for k, v in self.pool.stats.items()}
         if len(self.goals):
             top = self.goals.top
-            out.update({"goals/top_progress": top.progress, "goals/top_rating": top.rating,
-                        "goals/size": float(len(self.goals))})
+            out.update(
+                {
+                    "goals/top_progress": top.progress,
+                    "goals/top_rating": top.rating,
+                    "goals/size": float(len(self.goals)),
+                }
+            )
         out["goals/admitted"] = float(self.admitted)
         if self.target is not None:
             out["goals/target_progress"] = self.target.progress
@@ -214,9 +228,14 @@ class GoalLadderReward:
             "encoder": self.encoder.state_dict(),
             "closeness": self.closeness.state_dict(),
             "target_uid": None if self.target is None else self.target.uid,
-            "target": None if self.target is None else
-            {"frame": self.target.frame, "progress": self.target.progress,
-             "rating": self.target.rating, "step_found": self.target.step_found},
+            "target": None
+            if self.target is None
+            else {
+                "frame": self.target.frame,
+                "progress": self.target.progress,
+                "rating": self.target.rating,
+                "step_found": self.target.step_found,
+            },
             "target_latent": self.target_latent,
             "latest_episode": self.latest_episode,
             "pool": self.pool.state_dict(),
@@ -232,9 +251,13 @@ class GoalLadderReward:
         self.closeness.load_state_dict(state["closeness"])
         if state["target"] is not None:
             t = state["target"]
-            self.target = Candidate(frame=t["frame"], rating=t["rating"],
-                                    step_found=t["step_found"], progress=t["progress"],
-                                    uid=state["target_uid"])
+            self.target = Candidate(
+                frame=t["frame"],
+                rating=t["rating"],
+                step_found=t["step_found"],
+                progress=t["progress"],
+                uid=state["target_uid"],
+            )
         self.target_latent = state["target_latent"]
         self.latest_episode = state["latest_episode"]
         self.pool.load_state_dict(state["pool"])

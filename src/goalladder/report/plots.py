@@ -11,7 +11,7 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 
 def save_goal_buffer_picture(
@@ -29,8 +29,10 @@ def save_goal_buffer_picture(
     for ax, candidate in zip(axes.flat, ranked, strict=False):
         ax.imshow(candidate.frame)
         marker = " (target)" if candidate.uid == target_uid else ""
-        ax.set_title(f"#{candidate.uid}{marker}\nelo {candidate.rating:.0f}  p {candidate.progress:.2f}",
-                     fontsize=7)
+        ax.set_title(
+            f"#{candidate.uid}{marker}\nelo {candidate.rating:.0f}  p {candidate.progress:.2f}",
+            fontsize=7,
+        )
     fig.suptitle(f"goal buffer at step {step:,}", fontsize=9)
     fig.tight_layout()
     path = folder / f"buffer_{step:08d}.png"
@@ -67,7 +69,9 @@ def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
 
 
 def plot_learning_curves(
-    runs: dict[str, Sequence[Path]], path: Path, keys: Sequence[str] = ("eval/success",),
+    runs: dict[str, Sequence[Path]],
+    path: Path,
+    keys: Sequence[str] = ("eval/success",),
     title: str = "",
 ) -> None:
     """Mean (and min-max band over seeds) of each key against env steps, one line per label."""
@@ -85,7 +89,9 @@ def plot_learning_curves(
             mean = [sum(v) / len(v) for v in values]
             ax.plot(steps, mean, label=label)
             if len(run_dirs) > 1:
-                ax.fill_between(steps, [min(v) for v in values], [max(v) for v in values], alpha=0.2)
+                ax.fill_between(
+                    steps, [min(v) for v in values], [max(v) for v in values], alpha=0.2
+                )
         ax.set_xlabel("environment step")
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)

@@ -15,11 +15,14 @@ def knn_distance(points: Tensor, reference: Tensor, k: int, chunk: int = 10_000)
     """Distance from each of ``points`` (B, D) to its k-th nearest row of ``reference`` (N, D)."""
     nearest: list[Tensor] = []
     for start in range(0, reference.shape[0], chunk):
-        d = torch.cdist(points, reference[start:start + chunk])
+        d = torch.cdist(points, reference[start : start + chunk])
         nearest.append(d.topk(min(k + 1, d.shape[1]), dim=1, largest=False).values)
     # the k+1 smallest (the point itself is usually stored, at distance 0), merged over chunks
-    merged = torch.cat(nearest, dim=1).topk(min(k + 1, sum(n.shape[1] for n in nearest)),
-                                            dim=1, largest=False).values
+    merged = (
+        torch.cat(nearest, dim=1)
+        .topk(min(k + 1, sum(n.shape[1] for n in nearest)), dim=1, largest=False)
+        .values
+    )
     return merged[:, -1]
 
 
@@ -38,7 +41,9 @@ class RunningStd:
         delta = batch_mean - self.mean
         total = self.count + n
         self.mean += delta * n / total
-        self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
+        self.var = (
+            self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        ) / total
         self.count = total
 
     @property

@@ -13,6 +13,7 @@ what fits in RAM and the rest stays on disk (200k frames of 256 px are 39 GB).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -32,14 +33,16 @@ class FrameStore:
             self.frames: np.ndarray = np.zeros(shape, dtype=np.uint8)
         else:
             path.parent.mkdir(parents=True, exist_ok=True)
-            mode = "r+" if path.exists() and path.stat().st_size == np.prod(shape) else "w+"
-            self.frames = np.memmap(path, dtype=np.uint8, mode=mode, shape=shape)
+            mode: Literal["r+", "w+"] = (
+                "r+" if path.exists() and path.stat().st_size == np.prod(shape) else "w+"
+            )
+            self.frames = np.memmap(str(path), dtype=np.uint8, mode=mode, shape=shape)
 
     def __setitem__(self, index: int, frame: np.ndarray) -> None:
         self.frames[index] = frame
 
-    def __getitem__(self, index: object) -> np.ndarray:
-        return self.frames[index]  # type: ignore[index]
+    def __getitem__(self, index: Any) -> np.ndarray:
+        return self.frames[index]
 
     @property
     def bytes_per_frame(self) -> int:
@@ -106,7 +109,13 @@ class ReplayBuffer:
 
     def bytes_per_transition(self) -> int:
         """RAM the buffer holds per transition (frames counted only when not memory-mapped)."""
-        arrays = [self.obs, self.next_obs, self.action, self.reward, self.env_reward]
+        arrays: list[np.ndarray] = [
+            self.obs,
+            self.next_obs,
+            self.action,
+            self.reward,
+            self.env_reward,
+        ]
         arrays += [self.not_done, self.progress, self.episode]
         if self.latents is not None:
             arrays.append(self.latents)
@@ -192,8 +201,17 @@ class ReplayBuffer:
     def state_dict(self) -> dict[str, object]:
         n = len(self)
         state: dict[str, object] = {"total_added": self.total_added}
-        for name in ("obs", "next_obs", "action", "reward", "env_reward", "not_done", "progress",
-                     "episode", "latents"):
+        for name in (
+            "obs",
+            "next_obs",
+            "action",
+            "reward",
+            "env_reward",
+            "not_done",
+            "progress",
+            "episode",
+            "latents",
+        ):
             array = getattr(self, name)
             state[name] = None if array is None else array[:n].copy()
         state["frames"] = None if self.frames is None else self.frames.state_dict()
@@ -202,8 +220,17 @@ class ReplayBuffer:
     def load_state_dict(self, state: dict) -> None:
         self.total_added = int(state["total_added"])
         n = len(self)
-        for name in ("obs", "next_obs", "action", "reward", "env_reward", "not_done", "progress",
-                     "episode", "latents"):
+        for name in (
+            "obs",
+            "next_obs",
+            "action",
+            "reward",
+            "env_reward",
+            "not_done",
+            "progress",
+            "episode",
+            "latents",
+        ):
             array = getattr(self, name)
             if array is not None and state.get(name) is not None:
                 array[:n] = state[name]

@@ -10,6 +10,7 @@ synchronises with the host: its metrics stay tensors until the logger asks for t
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -67,7 +68,7 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int, depth: int, members: int = 0
 
     layers: list[nn.Module] = []
     dims = [in_dim] + [hidden_dim] * depth
-    for i, o in zip(dims[:-1], dims[1:], strict=True):
+    for i, o in itertools.pairwise(dims):
         layers += [linear(i, o), nn.ReLU(inplace=True)]
     layers.append(linear(dims[-1], out_dim))
     return nn.Sequential(*layers)
@@ -147,7 +148,7 @@ class SAC:
     ) -> None:
         self.cfg = cfg
         self.device = torch.device(device)
-        self.act_dim = act_dim
+        self.obs_dim, self.act_dim = obs_dim, act_dim
         self.actor = Actor(obs_dim, act_dim, cfg).to(self.device)
         self.critic = TwinCritic(obs_dim, act_dim, cfg).to(self.device)
         self.critic_target = TwinCritic(obs_dim, act_dim, cfg).to(self.device)
@@ -181,7 +182,7 @@ class SAC:
     def reset_critic(self) -> None:
         """PEBBLE resets the critic after unsupervised pre-training."""
         cfg = self.cfg
-        obs_dim = self.critic.net[0].weight.shape[1] - self.act_dim
+        obs_dim = self.obs_dim
         self.critic = TwinCritic(obs_dim, self.act_dim, cfg).to(self.device)
         self.critic_target = TwinCritic(obs_dim, self.act_dim, cfg).to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -237,8 +238,8 @@ class SAC:
 
     @torch.no_grad()
     def _soft_update_target(self) -> None:
-        online = list(self.critic.parameters())
-        target = list(self.critic_target.parameters())
+        online: list[Tensor] = list(self.critic.parameters())
+        target: list[Tensor] = list(self.critic_target.parameters())
         torch._foreach_lerp_(target, online, self.cfg.tau)
 
     def state_dict(self) -> dict[str, object]:

@@ -1,0 +1,194 @@
+"""The GoalLadder reward source on real frames: relabelling, rewards, feedback rounds."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from goalladder.cli import train_config_from_argv
+from goalladder.config import GoalLadderConfig
+from goalladder.envs import make_env
+from goalladder.judges.config import JudgeConfig
+from goalladder.judges.factory import build_judge_pool
+from goalladder.judges.simulated import TeacherConfig
+from goalladder.method.goalladder import GoalLadderReward
+from goalladder.method.latent_reward import latent_distances
+from goalladder.method.vae import encode_mean
+from goalladder.rl.replay import ReplayBuffer
+from goalladder.runner import prepare, run_training
+
+SIZE = 32
+
+
+def cartpole_frames(n: int, seed: int = 0):
+    env = make_env("cartpole", seed=seed, frame_size=SIZE)
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    rows = []
+    for _ in range(n):
+        action = rng.uniform(-1, 1, size=1).astype(np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rows.append((obs, action, float(reward), next_obs, env.render(), info["progress"]))
+        obs = next_obs
+        if terminated or truncated:
+            obs, info = env.reset()
+    return rows
+
+
+def make_source(teacher="oracle", **overrides):
+    cfg = GoalLadderConfig(
+        feedback_every=10,
+        queries_per_feedback=4,
+        target_update_every=30,
+        vae_batch_size=8,
+        vae_update_every=1,
+        relabel_batch_size=16,
+        **overrides,
+    )
+    pool = build_judge_pool(
+        JudgeConfig(kind="simulated", teacher=TeacherConfig(preset=teacher)), run_dir=None, seed=0
+    )
+    return GoalLadderReward(
+        cfg,
+        frame_size=SIZE,
+        instruction="is pole balanced upright",
+        pool=pool,
+        device=torch.device("cpu"),
+        seed=0,
+        picture_dir=None,
+    )
+
+
+def filled_replay(source, rows, capacity):
+    replay = ReplayBuffer(capacity, 4, 1, frame_shape=(SIZE, SIZE, 3), latent_dim=16)
+    for obs, action, reward, next_obs, frame, progress in rows:
+        r, latent = source.reward_of_new(reward, frame)
+        replay.add(obs, action, r, next_obs, False, frame=frame, latent=latent, progress=progress)
+    return replay
+
+
+@pytest.fixture(scope="module")
+def rows():
+    torch.manual_seed(0)
+    return cartpole_frames(120)
+
+
+def test_relabel_rewrites_every_reward_after_the_buffer_wraps(rows):
+    source = make_source()
+    replay = filled_replay(source, rows, capacity=50)  # 120 transitions: wrapped twice
+    source.on_episode_end(replay, np.arange(50))
+    for _ in range(20):  # give the VAE something to distinguish frames by
+        source.vae.train_step(replay.frames[np.arange(0, 50, 2)])
+    replay.reward[:] = -1.0  # a sentinel no relabelled reward can take
+    source.update_target(step=30, replay=replay)
+    assert (replay.reward[:, 0] >= 0).all() and (replay.reward[:, 0] <= 1).all()
+    # every stored reward is the reward of its own frame under the new target
+    latents = encode_mean(source.encoder, replay.frames[:50])
+    distances = latent_distances(latents, source.target_latent)
+    expected = source.closeness(distances).numpy()
+    np.testing.assert_allclose(replay.reward[:, 0], expected, rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(replay.latents, latents.numpy(), rtol=1e-4, atol=1e-5)
+    # the frame nearest the target gets 1, the farthest 0
+    assert replay.reward.max() == pytest.approx(1.0) and replay.reward.min() == pytest.approx(0.0)
+
+
+def test_a_new_target_changes_the_rewards(rows):
+    source = make_source(reward_gamma=1.0)  # gamma 20 would squash most rewards to ~0 in both
+    replay = filled_replay(source, rows[:60], capacity=60)
+    for _ in range(20):
+        source.vae.train_step(replay.frames[np.arange(0, 60, 3)])
+    source.goals.seed_with(
+        [replay.frames[0], replay.frames[59]], [replay.progress[0], replay.progress[59]], step=0
+    )
+    source.update_target(step=30, replay=replay)
+    first = replay.reward[:, 0].copy()
+    other = next(c for c in source.goals if c.uid != source.target.uid)
+    other.rating = source.target.rating + 100  # the other candidate is now the top goal
+    source.update_target(step=60, replay=replay)
+    assert source.target.uid == other.uid
+    changed = np.abs(replay.reward[:, 0] - first) > 1e-6
+    assert changed.mean() > 0.9
+
+
+def test_a_new_transition_gets_the_relabel_reward_of_its_frame(rows):
+    source = make_source()
+    replay = filled_replay(source, rows[:40], capacity=40)
+    source.on_episode_end(replay, np.arange(40))
+    source.update_target(step=30, replay=replay)
+    _obs, _action, reward, _next_obs, frame, _progress = rows[5]
+    new_reward, latent = source.reward_of_new(reward, frame)
+    assert new_reward == pytest.approx(float(replay.reward[5, 0]), abs=1e-3)
+    np.testing.assert_allclose(latent, replay.latents[5], atol=1e-5)
+
+
+def test_feedback_rounds_climb_with_an_oracle_teacher(rows):
+    source = make_source()
+    replay = filled_replay(source, rows, capacity=120)
+    source.on_episode_end(replay, np.arange(0, 20))  # seeds the buffer from an early episode
+    start_top = source.goals.top.progress
+    for step in range(1, 121):
+        if step % 20 == 0:
+            source.on_episode_end(replay, np.arange(step - 20, step))
+        source.after_step(step, replay)
+    metrics = source.metrics()
+    assert metrics["vlm/queries"] > 0 and metrics["goals/admitted"] >= 1
+    assert metrics["goals/top_progress"] >= start_top
+    assert source.target is not None and len(source.goals) <= source.cfg.buffer_capacity + 4
+
+
+def test_train_end_to_end_writes_the_method_metrics_and_pictures(tmp_path):
+    cfg = train_config_from_argv(
+        [
+            "--env",
+            "cartpole",
+            "--preset",
+            "debug",
+            "--no-progress-bar",
+            "--steps",
+            "400",
+            "--run-dir",
+            str(tmp_path),
+        ]
+    )
+    summary = run_training(cfg, prepare(cfg))
+    assert summary["steps"] == 400
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    last = rows[-1]
+    for key in (
+        "goals/top_progress",
+        "goals/top_rating",
+        "vlm/queries",
+        "vlm/no_decision",
+        "reward/mean",
+        "reward/progress_corr",
+        "eval/success",
+        "time/steps_per_s",
+    ):
+        assert key in last, key
+    assert (tmp_path / "goals" / "ratings.png").stat().st_size > 1000
+    assert any((tmp_path / "goals").glob("buffer_*.png"))
+
+
+def test_greedy_and_capacity_ablations_run(tmp_path):
+    for extra in (
+        ["--method", "greedy"],
+        ["--goalladder.buffer-capacity", "1"],
+        ["--goalladder.pair-selection", "top-rivals"],
+        ["--goalladder.terminal-rule", "absorbing"],
+    ):
+        cfg = train_config_from_argv(
+            [
+                "--env",
+                "cartpole",
+                "--preset",
+                "debug",
+                "--no-progress-bar",
+                "--steps",
+                "250",
+                "--run-dir",
+                str(tmp_path / extra[-1]),
+                *extra,
+            ]
+        )
+        assert run_training(cfg, prepare(cfg))["steps"] == 250
