@@ -104,7 +104,7 @@ def test_pixel_rule_server_with_swap_debias_keeps_consistent_verdicts(pixel_serv
     frames = [o for o in collect_observations("cartpole", seed=0, frame_size=32)]
     upright = max(frames, key=lambda o: o.progress)
     fallen = min(frames, key=lambda o: o.progress)
-    assert pole_tilt(upright.frame) < pole_tilt(fallen.frame)  # type: ignore[operator]
+    assert pole_tilt(upright.frame) < pole_tilt(fallen.frame)
     config = JudgeConfig(
         kind="openai", base_url=pixel_server.url, swap_debias=True, cache=False, api_key_env=None
     )
@@ -144,3 +144,14 @@ def test_pixel_rule_server_runs_as_a_module() -> None:
     finally:
         process.terminate()
         process.wait(timeout=5)
+
+
+def test_pixel_rule_server_rejects_a_request_without_two_images(pixel_server) -> None:
+    import openai
+
+    client = openai.OpenAI(api_key="x", base_url=pixel_server.url, max_retries=0)
+    with pytest.raises(openai.BadRequestError, match="expected 2 images"):
+        client.chat.completions.create(
+            model="pixel-rule", messages=[{"role": "user", "content": "hello"}]
+        )
+    client.close()

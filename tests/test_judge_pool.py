@@ -55,7 +55,7 @@ def openai_config(server: LoopbackServer, **overrides: object) -> JudgeConfig:
         "retry_base_delay_s": 0.01,
     }
     settings.update(overrides)
-    return JudgeConfig(**settings)  # type: ignore[arg-type]
+    return JudgeConfig(**settings)
 
 
 def test_simulated_pool_runs_inline_without_threads() -> None:
@@ -81,7 +81,7 @@ def test_threaded_pool_never_blocks_the_caller(server) -> None:
     assert pool.poll() == [] and pool.stats["pending"] == 4
     results = pool.wait_all(timeout=10)
     elapsed = time.monotonic() - start
-    assert sorted(tag for tag, _, _ in results) == [0, 1, 2, 3]  # type: ignore[type-var]
+    assert sorted(tag for tag, _, _ in results) == [0, 1, 2, 3]
     assert elapsed < 1.2, elapsed  # four 0.4 s requests at once, not one after another
     assert pool.stats["pending"] == 0 and pool.stats["queries"] == 4
     pool.close()
@@ -212,3 +212,13 @@ def test_retry_after_seconds_and_http_date() -> None:
     now = time.time()
     assert parse_retry_after(formatdate(now + 30, usegmt=True), now=now) == pytest.approx(30, abs=1)
     assert parse_retry_after(formatdate(now - 30, usegmt=True), now=now) == 0.0
+
+
+@pytest.mark.parametrize(
+    "field", [{"timeout_s": 0}, {"max_concurrency": -1}, {"requests_per_minute": 0.0}]
+)
+def test_bad_judge_config_is_a_setup_error(field: dict[str, float]) -> None:
+    from goalladder.judges import JudgeSetupError
+
+    with pytest.raises(JudgeSetupError, match="judge config"):
+        JudgeConfig(**field)

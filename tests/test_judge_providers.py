@@ -146,7 +146,7 @@ def ask(config: JudgeConfig, *queries: Query, run_dir: Path | None = None, cache
     try:
         for index, q in enumerate(queries):
             pool.submit(q, tag=index)
-        results = sorted(pool.wait_all(timeout=30), key=lambda r: r[0])  # type: ignore[arg-type, return-value]
+        results = sorted(pool.wait_all(timeout=30), key=lambda r: r[0])
         return [answer for _, _, answer in results], pool.stats
     finally:
         pool.close()
@@ -402,7 +402,7 @@ def test_probe_missing_key(provider, server, monkeypatch) -> None:
 
 
 def test_probe_unreachable_endpoint(provider) -> None:
-    config = JudgeConfig(kind=provider.kind, base_url=closed_port_url() + provider.url_suffix)  # type: ignore[arg-type]
+    config = JudgeConfig(kind=provider.kind, base_url=closed_port_url() + provider.url_suffix)
     with pytest.raises(JudgeSetupError, match="cannot reach the endpoint") as error:
         probe_judge(config)
     assert "\n" not in str(error.value)
@@ -425,7 +425,7 @@ def test_probe_rejected_key(provider, server) -> None:
 @pytest.mark.parametrize("url", ["localhost:8000/v1", "ftp://host/v1", "http://", "http://h:x/"])
 def test_probe_invalid_base_url(provider, url) -> None:
     with pytest.raises(JudgeSetupError, match="invalid base URL"):
-        probe_judge(JudgeConfig(kind=provider.kind, base_url=url))  # type: ignore[arg-type]
+        probe_judge(JudgeConfig(kind=provider.kind, base_url=url))
 
 
 def test_probe_simulated_is_a_no_op() -> None:

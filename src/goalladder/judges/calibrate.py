@@ -76,8 +76,9 @@ class CalibrationReport:
     teacher: dict[str, float] = field(default_factory=dict)
     """TeacherConfig values that reproduce the measured noise."""
 
-    def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2, sort_keys=False, allow_nan=True)
+    def to_json(self) -> dict[str, object]:
+        """The report as JSON-ready values (an undefined rate, NaN, becomes None)."""
+        return {key: _finite_or_none(value) for key, value in asdict(self).items()}
 
     def teacher_flags(self) -> str:
         """The command-line flags that set the simulated teacher to this noise."""
@@ -116,6 +117,10 @@ class CalibrationReport:
         ]
         width = max(len(name) for name, _ in rows)
         return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def _finite_or_none(value: object) -> object:
+    return None if isinstance(value, float) and math.isnan(value) else value
 
 
 def _pct(value: float) -> str:
@@ -301,7 +306,7 @@ def write_outputs(out_dir: Path, report: CalibrationReport, answers: Sequence[Pa
     """``calibration.json``, ``calibration.txt`` and one line per answer in
     ``calibration_answers.jsonl``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "calibration.json").write_text(report.to_json() + "\n")
+    (out_dir / "calibration.json").write_text(json.dumps(report.to_json(), indent=2) + "\n")
     (out_dir / "calibration.txt").write_text(report.table() + "\n")
     with (out_dir / "calibration_answers.jsonl").open("w") as lines:
         for pair in answers:

@@ -5,6 +5,12 @@ Provider defaults live here and nowhere else, so a retired model name is changed
 variables a key is read from; keys never enter a config, log or cache) and
 ``DEFAULT_PRICES_USD_PER_MTOK`` (list prices per million input/output tokens, for the cost
 estimate; a model missing from the table costs 0 and its answers carry a note saying so).
+
+``kind="openai"`` speaks to any OpenAI-compatible server (OpenAI, vLLM, Ollama, LM Studio,
+llama.cpp, OpenRouter) at ``base_url``; a server on loopback (localhost, 127.0.0.1, ::1) needs no
+key: a placeholder is sent when OPENAI_API_KEY is unset. The SDKs' own retries are off, so
+``max_retries`` is the only retry layer. Structured output means Gemini ``response_schema``,
+OpenAI ``response_format`` json_schema and Anthropic ``output_config``.
 """
 
 from __future__ import annotations
@@ -54,25 +60,19 @@ class JudgeConfig:
     """The judge that compares two observations under the task's instruction."""
 
     kind: JudgeKind = "simulated"
-    """simulated (ground-truth progress with VLM-like noise; never looks at images), gemini,
-    openai (any OpenAI-compatible server: OpenAI, vLLM, Ollama, LM Studio, llama.cpp,
-    OpenRouter) or anthropic."""
+    """simulated (true progress, no images), gemini, openai (compatible servers), anthropic."""
     model: str | None = None
-    """Model name; None: the provider default (gemini-2.0-flash, gpt-4.1-mini,
-    claude-haiku-4-5)."""
+    """None: the provider default (gemini-2.0-flash, gpt-4.1-mini, claude-haiku-4-5)."""
     base_url: str | None = None
     """Endpoint, e.g. http://localhost:11434/v1 for Ollama; None: the provider's own."""
     api_key_env: str | None = None
-    """Name of the environment variable holding the key; None: GEMINI_API_KEY (or
-    GOOGLE_API_KEY), OPENAI_API_KEY, ANTHROPIC_API_KEY. With openai and a loopback base URL
-    no key is needed (a placeholder is sent)."""
+    """Env var holding the key; None: the provider's (openai on loopback needs none)."""
     timeout_s: float = 60.0
     """Timeout of one HTTP request (set on the SDK client)."""
     max_retries: int = 5
-    """Retries of a query after 408/409/429/5xx, timeouts and connection errors (the SDKs' own
-    retries are off); after the last one the answer is 'no decision' and training goes on."""
+    """Retries on 408/409/429/5xx, timeouts, connection errors; then 'no decision'."""
     retry_base_delay_s: float = 1.0
-    """First backoff delay; doubled each retry, with jitter; a longer retry-after wins."""
+    """First backoff delay, doubled each retry, with jitter; a longer retry-after wins."""
     retry_max_delay_s: float = 60.0
     """Longest single wait between retries (also caps a server's retry-after)."""
     requests_per_minute: float | None = None
@@ -84,15 +84,13 @@ class JudgeConfig:
     max_cost_usd: float | None = None
     """Budget: estimated USD at most; then 'no decision'."""
     cache: bool = True
-    """Disk cache of answers (SQLite) keyed by model, prompt version, instruction and both
-    images in order: a rerun or resume pays nothing for pairs already asked."""
+    """SQLite cache of answers: a rerun or resume pays nothing for pairs already asked."""
     cache_dir: Path | None = None
     """Cache folder; None: $GOALLADDER_CACHE_DIR or ~/.cache/goalladder."""
     swap_debias: bool = False
     """Ask each pair in both orders; keep the verdict only when both orders agree (2x cost)."""
     structured_output: bool = True
-    """Ask for JSON by schema (Gemini response_schema, OpenAI response_format json_schema,
-    Anthropic output_config). Free text is parsed too; turn off for servers that reject it."""
+    """Ask for JSON by schema; turn off for servers that reject it (free text is parsed too)."""
     min_image_size: int = 256
     """Frames smaller than this are upscaled (nearest neighbour) before PNG encoding."""
     max_output_tokens: int = 512

@@ -70,8 +70,8 @@ def resolve_api_key(config: JudgeConfig) -> str:
     if config.kind == "openai" and config.api_key_env is None and is_loopback_url(config.base_url):
         return LOCAL_PLACEHOLDER_KEY
     raise JudgeSetupError(
-        f"{config.kind} judge: no API key: set {' or '.join(names)} in the environment"
-        + (" (or use --judge.kind simulated)" if config.kind != "simulated" else "")
+        f"{config.kind} judge: no API key: set {' or '.join(names)} in the environment "
+        "(or use --judge.kind simulated)"
     )
 
 
@@ -88,17 +88,23 @@ def make_provider_judge(config: JudgeConfig) -> ProviderJudge:
     if config.base_url is not None:
         validate_base_url(config.base_url)
     api_key = resolve_api_key(config)
-    if config.kind == "gemini":
-        from goalladder.judges.gemini import GeminiJudge
+    try:
+        if config.kind == "gemini":
+            from goalladder.judges.gemini import GeminiJudge
 
-        return GeminiJudge(config, api_key)
-    if config.kind == "openai":
-        from goalladder.judges.openai_compat import OpenAICompatibleJudge
+            return GeminiJudge(config, api_key)
+        if config.kind == "openai":
+            from goalladder.judges.openai_compat import OpenAICompatibleJudge
 
-        return OpenAICompatibleJudge(config, api_key)
-    from goalladder.judges.anthropic_judge import AnthropicJudge
+            return OpenAICompatibleJudge(config, api_key)
+        from goalladder.judges.anthropic_judge import AnthropicJudge
 
-    return AnthropicJudge(config, api_key)
+        return AnthropicJudge(config, api_key)
+    except ImportError as exc:
+        raise JudgeSetupError(
+            f"{config.kind} judge: its SDK is missing ({exc.name}): "
+            f"pip install 'goalladder[{config.kind}]'"
+        ) from exc
 
 
 def probe_judge(config: JudgeConfig) -> None:

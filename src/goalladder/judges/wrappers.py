@@ -119,7 +119,7 @@ class RetryingJudge:
         return self.inner.name
 
     def judge(self, query: Query) -> Answer:
-        waited = 0.0
+        start = time.monotonic()
         attempt = 0
         while True:
             answer = self.inner.judge(query)
@@ -131,12 +131,11 @@ class RetryingJudge:
                 delay = max(delay, min(float(retry_after), self._max_delay_s))
             if self._closed.wait(delay):
                 break
-            waited += delay
             attempt += 1
         answer.extra["attempts"] = attempt + 1
         if attempt > 0 and answer.error is not None:
             answer.error = f"{answer.error} (after {attempt + 1} attempts)"
-        answer.latency_s += waited
+        answer.latency_s = time.monotonic() - start  # all attempts and waits
         return answer
 
     def stop_waiting(self) -> None:

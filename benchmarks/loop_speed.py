@@ -1,0 +1,136 @@
+"""Where a training step's time goes, and what GoalLadder costs over plain SAC.
+
+    python benchmarks/loop_speed.py --envs cartpole drawer-close --steps 2000 --rounds 1
+
+Prints, measured side by side in this one process on the same task and preset:
+  (1) GoalLadder env steps/s against oracle SAC env steps/s (once learning has started);
+  (2) relabel throughput (frames/s, memory-mapped frames included) against the reward
+      encoder's raw batch throughput on frames already in memory;
+  (3) bytes of RAM per stored transition (frames are memory-mapped, so not counted) and
+      bytes on disk per frame;
+  (4) the time breakdown of a step, in milliseconds, by phase.
+Results go to benchmarks/results/loop_speed.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from goalladder.cli import train_config_from_argv
+from goalladder.method.vae import encode_mean
+from goalladder.monitor import MetricsLogger
+from goalladder.report.plots import read_metrics
+from goalladder.runner import build_trainer, prepare
+
+
+def run(env: str, method: str, preset: str, steps: int, extra: list[str]) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = ["--env", env, "--method", method, "--preset", preset, "--steps", str(steps),
+                "--run-dir", tmp, "--no-progress-bar", "--seed-steps", "500",
+                "--pretrain-steps", "0", "--log-every", "250", "--eval-every", str(10 * steps),
+                "--eval-episodes", "1", "--checkpoint-every", str(10 * steps), *extra]
+        cfg = train_config_from_argv(argv)
+        run_dir = prepare(cfg)
+        trainer = build_trainer(cfg, run_dir)
+        logger = MetricsLogger(run_dir, resume_step=0, tensorboard=False)
+        trainer.train(logger)
+        logger.close()
+        rows = [r for r in read_metrics(run_dir) if 750 < r["step"] < steps]
+        result: dict[str, Any] = {
+            "steps_per_s": statistics.median(r["time/steps_per_s"] for r in rows),
+            "breakdown_ms": {
+                key[5:-3]: statistics.mean(r.get(key, 0.0) for r in rows)
+                for key in sorted({k for r in rows for k in r if k.startswith("time/")})
+                if key.endswith("_ms")
+            },
+            "ram_bytes_per_transition": trainer.replay.bytes_per_transition(),
+        }
+        if method != "oracle":
+            result |= relabel_vs_encoder(trainer)
+        trainer.reward.close()
+        trainer.env.close()
+        trainer.eval_env.close()
+        return result
+
+
+def relabel_vs_encoder(trainer: Any) -> dict[str, float]:
+    """Relabel the whole replay (frames read from the memory map) against encoding the same
+    number of frames that are already in RAM, with the same batch size."""
+    source, replay = trainer.reward, trainer.replay
+    n = len(replay)
+    batch = source.cfg.relabel_batch_size
+    in_memory = np.array(replay.frames[:n])
+    encode_mean(source.encoder, in_memory[:batch], batch_size=batch)  # warm-up
+    start = time.perf_counter()
+    encode_mean(source.encoder, in_memory, batch_size=batch)
+    raw = n / (time.perf_counter() - start)
+    if source.target_latent is None:
+        source.update_target(trainer.step, replay)
+    start = time.perf_counter()
+    source.relabel(replay)
+    relabel = n / (time.perf_counter() - start)
+    return {
+        "relabel_frames_per_s": relabel,
+        "encoder_frames_per_s": raw,
+        "relabel_over_encoder": relabel / raw,
+        "frame_bytes_on_disk": replay.frames.bytes_per_frame,
+        "frames": n,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", nargs="+", default=["cartpole", "drawer-close"])
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    args, extra = parser.parse_known_args()
+    extra = [a for a in extra if a != "--"]
+    torch.set_num_threads(2)
+    report: dict[str, Any] = {"preset": args.preset, "steps": args.steps, "envs": {}}
+    for env in args.envs:
+        rounds: dict[str, list[dict[str, Any]]] = {"oracle": [], "goalladder": []}
+        for _ in range(args.rounds):
+            for method in rounds:  # alternate, so machine noise hits both alike
+                rounds[method].append(run(env, method, args.preset, args.steps, extra))
+        oracle = statistics.median(r["steps_per_s"] for r in rounds["oracle"])
+        ladder = statistics.median(r["steps_per_s"] for r in rounds["goalladder"])
+        last = rounds["goalladder"][-1]
+        entry = {
+            "oracle_steps_per_s": oracle,
+            "goalladder_steps_per_s": ladder,
+            "goalladder_over_oracle": ladder / oracle,
+            "oracle_breakdown_ms": rounds["oracle"][-1]["breakdown_ms"],
+            "goalladder_breakdown_ms": last["breakdown_ms"],
+            **{k: last[k] for k in ("relabel_frames_per_s", "encoder_frames_per_s",
+                                    "relabel_over_encoder", "ram_bytes_per_transition",
+                                    "frame_bytes_on_disk", "frames")},
+        }
+        report["envs"][env] = entry
+        print(f"\n== {env} ({args.preset} preset) ==")
+        print(f"(1) steps/s: goalladder {ladder:.1f} / oracle {oracle:.1f} = {ladder / oracle:.2f}")
+        print(f"(2) relabel {entry['relabel_frames_per_s']:.0f} frames/s / encoder "
+              f"{entry['encoder_frames_per_s']:.0f} frames/s = {entry['relabel_over_encoder']:.2f}")
+        print(f"(3) RAM per transition: {entry['ram_bytes_per_transition']} B; "
+              f"frame on disk: {entry['frame_bytes_on_disk']} B (memory-mapped)")
+        print("(4) ms per step:  " + "  ".join(
+            f"{k} {v:.2f}" for k, v in sorted(last["breakdown_ms"].items(), key=lambda kv: -kv[1])))
+        print("    oracle:       " + "  ".join(
+            f"{k} {v:.2f}" for k, v in sorted(entry["oracle_breakdown_ms"].items(),
+                                              key=lambda kv: -kv[1])))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "loop_speed.json").write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
