@@ -15,33 +15,23 @@ from typing import Any
 
 import anthropic
 
-from goalladder.judges.base import Answer, Query
+from goalladder.judges.base import Query
 from goalladder.judges.config import JudgeConfig, ProviderSettings
 from goalladder.judges.errors import ProviderFailure, sdk_failure
-from goalladder.judges.parse import ProviderReply, call_and_parse
+from goalladder.judges.parse import ProviderReply
 from goalladder.judges.prompt import ANSWER_SCHEMA, message_parts
+from goalladder.judges.provider import ProviderJudge
 
 _ANSWERED = {"end_turn", "max_tokens", "stop_sequence"}
 
 
-class AnthropicJudge:
+class AnthropicJudge(ProviderJudge):
     def __init__(self, config: JudgeConfig, api_key: str) -> None:
         self.settings = ProviderSettings.of(config)
         self._api_key = api_key
         self._client = anthropic.Anthropic(
             api_key=api_key, base_url=config.base_url, timeout=config.timeout_s, max_retries=0
         )
-
-    @property
-    def name(self) -> str:
-        return self.settings.judge_name
-
-    @property
-    def cache_identity(self) -> str:
-        return self.settings.cache_identity
-
-    def judge(self, query: Query) -> Answer:
-        return call_and_parse(lambda: self._request(query), self.settings.price_usd_per_mtok)
 
     def probe(self) -> None:
         """Look the model up (free): fails on a bad key, URL or model name."""

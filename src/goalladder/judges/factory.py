@@ -13,13 +13,13 @@ import ipaddress
 import os
 from dataclasses import replace
 from pathlib import Path
-from typing import Protocol
 from urllib.parse import urlparse
 
 from goalladder.judges.base import Judge
 from goalladder.judges.config import DEFAULT_KEY_ENVS, LOCAL_PLACEHOLDER_KEY, JudgeConfig
 from goalladder.judges.errors import JudgeSetupError, ProviderFailure
 from goalladder.judges.pool import JudgePool
+from goalladder.judges.provider import ProviderJudge
 from goalladder.judges.query_log import QUERY_LOG_NAME, QueryLogJudge
 from goalladder.judges.wrappers import (
     BudgetJudge,
@@ -73,12 +73,6 @@ def resolve_api_key(config: JudgeConfig) -> str:
         f"{config.kind} judge: no API key: set {' or '.join(names)} in the environment "
         "(or use --judge.kind simulated)"
     )
-
-
-class ProviderJudge(Judge, Protocol):
-    def probe(self) -> None:
-        """A cheap request that fails the way a query would (raises ProviderFailure)."""
-        ...
 
 
 def make_provider_judge(config: JudgeConfig) -> ProviderJudge:

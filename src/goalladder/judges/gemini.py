@@ -16,11 +16,12 @@ from google import genai
 from google.genai import errors as genai_errors
 from google.genai import types
 
-from goalladder.judges.base import Answer, Query
+from goalladder.judges.base import Query
 from goalladder.judges.config import JudgeConfig, ProviderSettings
 from goalladder.judges.errors import ProviderFailure, redact, status_failure
-from goalladder.judges.parse import ProviderReply, call_and_parse
+from goalladder.judges.parse import ProviderReply
 from goalladder.judges.prompt import message_parts
+from goalladder.judges.provider import ProviderJudge
 
 _ANSWER_SCHEMA = types.Schema(
     type=types.Type.OBJECT,
@@ -39,7 +40,7 @@ _ANSWER_SCHEMA = types.Schema(
 _ANSWERED = {types.FinishReason.STOP, types.FinishReason.MAX_TOKENS}
 
 
-class GeminiJudge:
+class GeminiJudge(ProviderJudge):
     def __init__(self, config: JudgeConfig, api_key: str) -> None:
         self.settings = ProviderSettings.of(config)
         self._api_key = api_key
@@ -56,17 +57,6 @@ class GeminiJudge:
             response_mime_type="application/json" if structured else None,
             response_schema=_ANSWER_SCHEMA if structured else None,
         )
-
-    @property
-    def name(self) -> str:
-        return self.settings.judge_name
-
-    @property
-    def cache_identity(self) -> str:
-        return self.settings.cache_identity
-
-    def judge(self, query: Query) -> Answer:
-        return call_and_parse(lambda: self._request(query), self.settings.price_usd_per_mtok)
 
     def probe(self) -> None:
         """A free call that fails like a query would: no key, bad URL, unknown model."""
