@@ -84,7 +84,17 @@ def main() -> None:
 
     args.out.mkdir(parents=True, exist_ok=True)
     stem = f"learning_{args.env}"
+    # Merge with the results of earlier invocations (other methods or seeds of this task).
+    path = args.out / f"{stem}.json"
+    earlier = json.loads(path.read_text()) if path.exists() else []
+    ran = {(r["method"], r["seed"]) for r in results}
+    results = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
     (args.out / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
+    for r in results:
+        run_dirs.setdefault(r["method"], [])
+        run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
+        if run_dir not in run_dirs[r["method"]]:
+            run_dirs[r["method"]].append(run_dir)
     plot_learning_curves(
         run_dirs,
         args.out / f"{stem}.png",

@@ -34,10 +34,32 @@ from goalladder.runner import build_trainer, prepare
 
 def run(env: str, method: str, preset: str, steps: int, extra: list[str]) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
-        argv = ["--env", env, "--method", method, "--preset", preset, "--steps", str(steps),
-                "--run-dir", tmp, "--no-progress-bar", "--seed-steps", "500",
-                "--pretrain-steps", "0", "--log-every", "250", "--eval-every", str(10 * steps),
-                "--eval-episodes", "1", "--checkpoint-every", str(10 * steps), *extra]
+        argv = [
+            "--env",
+            env,
+            "--method",
+            method,
+            "--preset",
+            preset,
+            "--steps",
+            str(steps),
+            "--run-dir",
+            tmp,
+            "--no-progress-bar",
+            "--seed-steps",
+            "500",
+            "--pretrain-steps",
+            "0",
+            "--log-every",
+            "250",
+            "--eval-every",
+            str(10 * steps),
+            "--eval-episodes",
+            "1",
+            "--checkpoint-every",
+            str(10 * steps),
+            *extra,
+        ]
         cfg = train_config_from_argv(argv)
         run_dir = prepare(cfg)
         trainer = build_trainer(cfg, run_dir)
@@ -112,22 +134,43 @@ def main() -> None:
             "goalladder_over_oracle": ladder / oracle,
             "oracle_breakdown_ms": rounds["oracle"][-1]["breakdown_ms"],
             "goalladder_breakdown_ms": last["breakdown_ms"],
-            **{k: last[k] for k in ("relabel_frames_per_s", "encoder_frames_per_s",
-                                    "relabel_over_encoder", "ram_bytes_per_transition",
-                                    "frame_bytes_on_disk", "frames")},
+            **{
+                k: last[k]
+                for k in (
+                    "relabel_frames_per_s",
+                    "encoder_frames_per_s",
+                    "relabel_over_encoder",
+                    "ram_bytes_per_transition",
+                    "frame_bytes_on_disk",
+                    "frames",
+                )
+            },
         }
         report["envs"][env] = entry
         print(f"\n== {env} ({args.preset} preset) ==")
         print(f"(1) steps/s: goalladder {ladder:.1f} / oracle {oracle:.1f} = {ladder / oracle:.2f}")
-        print(f"(2) relabel {entry['relabel_frames_per_s']:.0f} frames/s / encoder "
-              f"{entry['encoder_frames_per_s']:.0f} frames/s = {entry['relabel_over_encoder']:.2f}")
-        print(f"(3) RAM per transition: {entry['ram_bytes_per_transition']} B; "
-              f"frame on disk: {entry['frame_bytes_on_disk']} B (memory-mapped)")
-        print("(4) ms per step:  " + "  ".join(
-            f"{k} {v:.2f}" for k, v in sorted(last["breakdown_ms"].items(), key=lambda kv: -kv[1])))
-        print("    oracle:       " + "  ".join(
-            f"{k} {v:.2f}" for k, v in sorted(entry["oracle_breakdown_ms"].items(),
-                                              key=lambda kv: -kv[1])))
+        print(
+            f"(2) relabel {entry['relabel_frames_per_s']:.0f} frames/s / encoder "
+            f"{entry['encoder_frames_per_s']:.0f} frames/s = {entry['relabel_over_encoder']:.2f}"
+        )
+        print(
+            f"(3) RAM per transition: {entry['ram_bytes_per_transition']} B; "
+            f"frame on disk: {entry['frame_bytes_on_disk']} B (memory-mapped)"
+        )
+        print(
+            "(4) ms per step:  "
+            + "  ".join(
+                f"{k} {v:.2f}"
+                for k, v in sorted(last["breakdown_ms"].items(), key=lambda kv: -kv[1])
+            )
+        )
+        print(
+            "    oracle:       "
+            + "  ".join(
+                f"{k} {v:.2f}"
+                for k, v in sorted(entry["oracle_breakdown_ms"].items(), key=lambda kv: -kv[1])
+            )
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "loop_speed.json").write_text(json.dumps(report, indent=2) + "\n")
 

@@ -32,11 +32,34 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args, extra = parser.parse_known_args()
     with tempfile.TemporaryDirectory() as tmp:
-        command = [sys.executable, "-m", "goalladder.cli", "train", "--env", args.env,
-                   "--preset", "paper", "--steps", "1000000", "--run-dir", tmp,
-                   "--no-progress-bar", "--log-every", "250", "--eval-every", "1000000",
-                   "--checkpoint-every", "1000000", "--device", args.device,
-                   "--seed-steps", "1000", "--pretrain-steps", "0", *extra]
+        command = [
+            sys.executable,
+            "-m",
+            "goalladder.cli",
+            "train",
+            "--env",
+            args.env,
+            "--preset",
+            "paper",
+            "--steps",
+            "1000000",
+            "--run-dir",
+            tmp,
+            "--no-progress-bar",
+            "--log-every",
+            "250",
+            "--eval-every",
+            "1000000",
+            "--checkpoint-every",
+            "1000000",
+            "--device",
+            args.device,
+            "--seed-steps",
+            "1000",
+            "--pretrain-steps",
+            "0",
+            *extra,
+        ]
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
         process = subprocess.Popen(command, env=env)
         start = time.time()
@@ -55,15 +78,20 @@ def main() -> None:
     keys = sorted({k for r in learning for k in r if k.startswith("time/") and k.endswith("_ms")})
     breakdown = {k[5:-3]: statistics.mean(r.get(k, 0.0) for r in learning) for k in keys}
     result = {
-        "env": args.env, "device": meta.get("cuda") or "cpu", "steps_measured": rows[-1]["step"],
-        "steps_per_s": steps_per_s, "hours_per_1M_steps": 1e6 / steps_per_s / 3600,
+        "env": args.env,
+        "device": meta.get("cuda") or "cpu",
+        "steps_measured": rows[-1]["step"],
+        "steps_per_s": steps_per_s,
+        "hours_per_1M_steps": 1e6 / steps_per_s / 3600,
         "breakdown_ms": breakdown,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"paper_speed_{args.env}.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
-    print(f"{args.env} paper preset on {result['device']}: {steps_per_s:.1f} steps/s, "
-          f"1M steps in {result['hours_per_1M_steps']:.1f} h")
+    print(
+        f"{args.env} paper preset on {result['device']}: {steps_per_s:.1f} steps/s, "
+        f"1M steps in {result['hours_per_1M_steps']:.1f} h"
+    )
 
 
 if __name__ == "__main__":
