@@ -104,6 +104,9 @@ class TrainConfig:
     torch_threads: int | None = None
     """Torch CPU threads; None: torch's default."""
     progress_bar: bool = True
+    overlap_render: bool | None = None
+    """Render each frame on a worker thread while SAC updates; None: only with a CUDA
+    device (on a CPU, rendering and the update compete for the same cores)."""
     sac: SACConfig = field(default_factory=SACConfig)
     goalladder: GoalLadderConfig = field(default_factory=GoalLadderConfig)
     judge: JudgeConfig = field(default_factory=JudgeConfig)
@@ -153,11 +156,12 @@ def preset_config(
         return cfg
     if preset == "cpu":
         # Smaller networks and batches that still learn on two cores; the VAE at 64 px with a
-        # lighter schedule (batch 32 every 4 steps) since it dominates the step on a CPU.
+        # lighter schedule (batch 32 every 8 steps: at the paper's batch 128 every step it
+        # would take ~90% of a CPU step).
         cfg.sac = replace(paper_sac, hidden_dim=256, hidden_depth=2 if gym else 3, batch_size=256)
         cfg.env.frame_size = 64
         cfg.goalladder.vae_batch_size = 32
-        cfg.goalladder.vae_update_every = 4
+        cfg.goalladder.vae_update_every = 8
         cfg.steps = {"cartpole": 30_000, "mountaincar": 100_000}.get(env_name, 300_000)
         cfg.eval_every = 2000 if env_name == "cartpole" else 5000
         cfg.checkpoint_every = 5000

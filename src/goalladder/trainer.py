@@ -2,7 +2,7 @@
 
 Read it next to the paper's Algorithm 1: collect a step with the SAC policy and store it, let
 the reward source do its periodic work (discovery and ranking every K steps, a new target and
-a relabelled replay every L steps, the encoder's update), then update SAC. Every method runs
+a relabelled replay every L steps, the encoder's update), and update SAC. Every method runs
 this same loop; they differ only in the reward source.
 """
 
@@ -12,6 +12,7 @@ import signal
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,6 +132,11 @@ class Trainer:
         self.pretrain_done = cfg.pretrain_steps == 0
         self.timers = _Timers()
         self._stop_requested = False
+        # One thread does all the training env's rendering (a GL context stays on one thread).
+        overlap = cfg.overlap_render if cfg.overlap_render is not None else device.type == "cuda"
+        self._render_worker = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="render") if overlap else None
+        )
 
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -227,10 +233,23 @@ class Trainer:
                     action = self._policy_action(obs)
                 with self.timers("env"):
                     next_obs, env_reward, terminated, truncated, info = self.env.step(action)
-                frame = None
-                if self.reward.needs_frames:
+                rendering, frame = None, None
+                if self.reward.needs_frames and self._render_worker is not None:
+                    # Rendering releases the GIL: the frame is drawn on the worker thread
+                    # while SAC updates on this one (the update does not need the frame).
+                    rendering = self._render_worker.submit(render_frame, self.env)
+                elif self.reward.needs_frames:
                     with self.timers("render"):
                         frame = render_frame(self.env)
+
+                # Train (on the transitions stored so far).
+                if self.step >= max(cfg.seed_steps, 1):
+                    with self.timers("sac"):
+                        train_metrics = self._update_agent()
+
+                if rendering is not None:
+                    with self.timers("render_wait"):
+                        frame = rendering.result()
                 with self.timers("reward"):
                     reward, latent = self.reward.reward_of_new(float(env_reward), frame)
                 self.replay.add(
@@ -266,11 +285,6 @@ class Trainer:
 
                 # Discovery and ranking every K steps, a new target + relabel every L steps.
                 self.timers.add(self.reward.after_step(self.step, self.replay))
-
-                # Train.
-                if self.step >= cfg.seed_steps:
-                    with self.timers("sac"):
-                        train_metrics = self._update_agent()
                 bar.update()
 
                 if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
@@ -290,6 +304,8 @@ class Trainer:
                     self.wall_time_s = time.perf_counter() - run_start
                     self.checkpoint()
         finally:
+            if self._render_worker is not None:
+                self._render_worker.shutdown(wait=True)
             restore_signals()
             self.wall_time_s = time.perf_counter() - run_start
             bar.close()

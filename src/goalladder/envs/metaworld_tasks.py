@@ -22,9 +22,6 @@ drawers, cube to goal for sweep-into, handle x error for the window, button dept
 from __future__ import annotations
 
 import atexit
-import ctypes
-import os
-import sys
 import weakref
 from functools import lru_cache
 from typing import Any
@@ -33,27 +30,9 @@ import gymnasium as gym
 import numpy as np
 
 from goalladder.envs.wrappers import Measurement
+from goalladder.headless import choose_gl_backend
 
-
-def _default_gl_backend() -> None:
-    """Headless OpenGL for MuJoCo when the user chose none: EGL, else OSMesa."""
-    if "MUJOCO_GL" in os.environ or not sys.platform.startswith("linux"):
-        return
-    for backend, libraries in (
-        ("egl", ("libEGL.so.1", "libEGL.so")),
-        ("osmesa", ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")),
-    ):
-        for library in libraries:
-            try:
-                ctypes.CDLL(library)
-            except OSError:
-                continue
-            os.environ["MUJOCO_GL"] = backend
-            return
-    os.environ["MUJOCO_GL"] = "egl"  # neither found: let MuJoCo report the missing library
-
-
-_default_gl_backend()
+choose_gl_backend()  # again, in case the package was imported in an unusual order
 
 import metaworld  # noqa: E402  (needs MUJOCO_GL set before mujoco is imported)
 import mujoco  # noqa: E402
