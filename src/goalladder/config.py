@@ -46,6 +46,7 @@ class GoalLadderConfig:
     buffer_capacity: int = 10
     """Candidate goals kept after each prune (paper: 10)."""
     initial_rating: float = 1000.0
+    """Rating of the first candidates (newcomers enter at the mean rating)."""
     elo_scale: float = 400.0
     """C of the expected score."""
     elo_step: float = 32.0
@@ -59,12 +60,16 @@ class GoalLadderConfig:
     reward_gamma: float = 20.0
     """Exponent applied to the min-max normalised closeness."""
     latent_dim: int = 16
+    """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4
     vae_beta: float = 0.1
+    """Weight of the KL term (beta-VAE)."""
     vae_batch_size: int = 128
+    """Frames per VAE gradient step (paper: 128)."""
     vae_update_every: int = 1
     """Env steps per VAE gradient step (paper: 1)."""
     relabel_batch_size: int = 2048
+    """Frames encoded at once when the replay is relabelled."""
     frame_capacity: int = 200_000
     """Transitions kept (with their frames) by image-reward methods."""
     terminal_rule: Literal["fixed-length", "absorbing"] = "fixed-length"
@@ -80,11 +85,13 @@ class TrainConfig:
     method: Method = "goalladder"
     """Reward source: goalladder, greedy (no ELO) or oracle (ground-truth reward)."""
     preset: Preset = "cpu"
+    """debug (seconds), cpu (learns on two cores) or paper (the paper's settings)."""
     instruction: str | None = None
     """Language instruction; None: the task's default from the paper."""
     steps: int = 50_000
     """Environment steps in total."""
     seed: int = 0
+    """Seed of the environment, the networks and the judge."""
     run_dir: Path | None = None
     """Run directory; None: runs/<env>/<method>/seed<k>."""
     fresh: bool = False
@@ -94,19 +101,25 @@ class TrainConfig:
     pretrain_steps: int = 0
     """PEBBLE's unsupervised state-entropy pre-training steps after the seed steps."""
     pretrain_knn: int = 5
+    """k of the k-nearest-neighbour state entropy."""
     eval_every: int = 5000
+    """Env steps between evaluations (deterministic policy, ground-truth success)."""
     eval_episodes: int = 5
+    """Episodes per evaluation."""
     checkpoint_every: int = 5000
+    """Env steps between checkpoints (one is also written at exit)."""
     log_every: int = 1000
+    """Env steps between lines of metrics.jsonl."""
     replay_capacity: int | None = None
     """None: all steps for the oracle, goalladder.frame_capacity for image rewards."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
+    """auto: CUDA when available."""
     torch_threads: int | None = None
     """Torch CPU threads; None: torch's default."""
     progress_bar: bool = True
+    """Show a progress bar (steps/s, evaluation success, queries, ETA) on stderr."""
     overlap_render: bool | None = None
-    """Render each frame on a worker thread while SAC updates; None: only with a CUDA
-    device (on a CPU, rendering and the update compete for the same cores)."""
+    """Render frames on a worker thread during the SAC update; None: with CUDA only."""
     sac: SACConfig = field(default_factory=SACConfig)
     goalladder: GoalLadderConfig = field(default_factory=GoalLadderConfig)
     judge: JudgeConfig = field(default_factory=JudgeConfig)

@@ -28,18 +28,25 @@ class SACConfig:
     hidden_depth: int = 3
     """Hidden layers (actor and both critics)."""
     actor_lr: float = 3e-4
+    """Actor learning rate (CartPole 5e-4, Metaworld 3e-4)."""
     critic_lr: float = 3e-4
+    """Critic learning rate (CartPole 5e-4, Metaworld 3e-4)."""
     alpha_lr: float = 1e-4
     """Temperature learning rate (Adam betas 0.9, 0.999 for every optimiser)."""
     batch_size: int = 512
+    """Transitions per gradient step (CartPole 1024, Metaworld 512)."""
     init_temperature: float = 0.1
+    """Initial alpha; learned towards the target entropy -|A|."""
     discount: float = 0.99
     tau: float = 0.005
     """Polyak factor of the critic target."""
     actor_update_every: int = 1
+    """Gradient steps between actor (and temperature) updates."""
     target_update_every: int = 2
+    """Gradient steps between critic-target updates."""
     log_std_min: float = -5.0
     log_std_max: float = 2.0
+    """Bounds of the actor's log-std (tanh-rescaled into [min, max])."""
 
 
 class EnsembleLinear(nn.Module):
@@ -209,8 +216,7 @@ class SAC:
                 absorbing = b.reward / (1.0 - self.cfg.discount)
                 target = torch.where(b.not_done > 0, target, absorbing)
         q = self.critic(b.obs, b.action)  # (2, B, 1)
-        loss = F.mse_loss(q, target.unsqueeze(0).expand_as(q), reduction="none").mean(dim=(1, 2))
-        loss = loss.sum()
+        loss = (q - target).pow(2).mean() * 2  # the sum of the two critics' MSE
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
@@ -226,13 +232,15 @@ class SAC:
         self.actor_opt.step()
         self.critic.requires_grad_(True)
 
-        alpha_loss = (self.alpha * (-log_prob.detach() - self.target_entropy)).mean()
-        self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
+        # alpha_loss = mean(alpha * (-log_prob - target_entropy)); its gradient with respect
+        # to log_alpha is written directly, which spares a backward pass through autograd.
+        alpha = self.alpha.detach()
+        with torch.no_grad():
+            self.log_alpha.grad = alpha * (-log_prob.mean() - self.target_entropy)
         self.alpha_opt.step()
         return {
             "train/actor_loss": actor_loss.detach(),
-            "train/alpha": self.alpha.detach(),
+            "train/alpha": alpha,
             "train/entropy": -log_prob.detach().mean(),
         }
 
