@@ -121,7 +121,7 @@ class EvalConfig:
 def cmd_eval(argv: list[str]) -> int:
     from goalladder.envs import make_env
     from goalladder.rl.sac import SAC, SACConfig
-    from goalladder.runner import resolve_device, space_dim
+    from goalladder.runner import resolve_device, space_dim, success_rule_of
     from goalladder.runs import load_checkpoint
     from goalladder.trainer import evaluate
 
@@ -144,7 +144,7 @@ def cmd_eval(argv: list[str]) -> int:
     checkpoint = load_checkpoint(args.run_dir)
     assert checkpoint is not None
     agent.load_state_dict(checkpoint["agent"])
-    rule = "last" if env_cfg["name"] == "cartpole" else "max"
+    rule = success_rule_of(env_cfg["name"])
     result = evaluate(
         agent,
         env,

@@ -41,6 +41,13 @@ class ContinuePastTerminal(gym.Wrapper):
         return obs, reward, False, truncated, info
 
 
+def success_rule_of(env_name: str) -> str:
+    """How an episode's success is scored: the max over its steps for Metaworld (as the peers
+    report it) and MountainCar (the flag ends it), the last state for CartPole, whose start
+    state is already upright."""
+    return "max" if suite_of(env_name) == "metaworld" or env_name == "mountaincar" else "last"
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -203,9 +210,7 @@ def build_trainer(cfg: TrainConfig, run_dir: Path) -> Trainer:
         frame_path=run_dir / "frames.u8" if reward_source.needs_frames else None,
         latent_dim=reward_source.latent_dim,
     )
-    success_rule = (
-        "max" if suite_of(cfg.env.name) == "metaworld" or cfg.env.name == "mountaincar" else "last"
-    )
+    success_rule = success_rule_of(cfg.env.name)
     return Trainer(
         cfg,
         env=env,

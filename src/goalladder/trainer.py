@@ -50,12 +50,8 @@ def evaluate(
     device: torch.device,
     record: bool = False,
 ) -> EvalResult:
-    """Deterministic-policy episodes with the environment's own reward and ending.
-
-    An episode's success is the max of ``info["success"]`` over its steps for Metaworld (as
-    the peers report it) and for MountainCar (the flag ends it), and the success of its last
-    state for CartPole, whose start state is already upright.
-    """
+    """Deterministic-policy episodes with the environment's own reward and ending; an
+    episode's success is scored by ``success_rule`` ("max" over its steps, or "last")."""
     successes, returns, frames = [], [], []  # type: list[float], list[float], list[np.ndarray]
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
@@ -194,7 +190,7 @@ class Trainer:
         pretraining = self.step < cfg.seed_steps + cfg.pretrain_steps
         if pretraining:
             # PEBBLE: explore by maximising state entropy before any reward is trusted.
-            stored = self.replay._mirror["obs"][: len(self.replay)]
+            stored = self.replay.stored_obs()
             batch.reward = state_entropy_reward(
                 batch.next_obs, stored, cfg.pretrain_knn, self.entropy_stats
             )

@@ -183,6 +183,11 @@ class ReplayBuffer:
             self._mirror[name].index_copy_(0, index, fresh)
         self._mirrored_upto = self.total_added
 
+    def stored_obs(self) -> torch.Tensor:
+        """Every stored observation, on the buffer's device (for state-entropy rewards)."""
+        self._sync_mirror()
+        return self._mirror["obs"][: len(self)]
+
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> Batch:
         self._sync_mirror()
         device = self.device if generator is None else generator.device
