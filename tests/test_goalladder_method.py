@@ -192,3 +192,26 @@ def test_greedy_and_capacity_ablations_run(tmp_path):
             ]
         )
         assert run_training(cfg, prepare(cfg))["steps"] == 250
+
+
+def test_a_spent_budget_stops_queries_and_training_goes_on(tmp_path, capsys):
+    cfg = train_config_from_argv(
+        [
+            "--env",
+            "cartpole",
+            "--preset",
+            "debug",
+            "--no-progress-bar",
+            "--steps",
+            "400",
+            "--run-dir",
+            str(tmp_path),
+            "--judge.max-queries",
+            "5",
+        ]
+    )
+    assert run_training(cfg, prepare(cfg))["steps"] == 400
+    last = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["vlm/queries"] == 5 and last["vlm/budget_exhausted"] == 1
+    assert last["vlm/budget_skipped"] > 0
+    assert "budget is spent" in capsys.readouterr().err

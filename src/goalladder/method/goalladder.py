@@ -14,12 +14,14 @@ slow VLM never stalls the loop.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from goalladder.config import GoalLadderConfig
 from goalladder.judges.base import Observation, Query
@@ -76,6 +78,7 @@ class GoalLadderReward:
         self.relabels = 0
         self._last_vae: dict[str, torch.Tensor] = {}
         self._last_relabel: dict[str, float] = {}
+        self._told_budget_spent = False
 
     # -- per transition ---------------------------------------------------------------------
     def reward_of_new(
@@ -109,6 +112,13 @@ class GoalLadderReward:
             self._rank()  # with an inline judge the newcomers are already in the buffer
             self._apply_answers(step)
         timings["judge"] = time.perf_counter() - start
+        if self.pool.budget_exhausted and not self._told_budget_spent:
+            self._told_budget_spent = True
+            tqdm.write(
+                f"goalladder: the judge's budget is spent at step {step:,}: no more "
+                "queries; training goes on with the goal buffer as it stands",
+                file=sys.stderr,
+            )
 
         if step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
             start = time.perf_counter()
