@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -143,9 +144,7 @@ def build_reward_source(cfg: TrainConfig, run_dir: Path, device: torch.device) -
     from goalladder.judges.factory import build_judge_pool
     from goalladder.method.goalladder import GoalLadderReward
 
-    method_cfg = cfg.goalladder
-    if cfg.method == "greedy":
-        method_cfg.greedy = True
+    method_cfg = replace(cfg.goalladder, greedy=cfg.goalladder.greedy or cfg.method == "greedy")
     if cfg.judge.teacher.progress_scale is None:
         cfg.judge.teacher.progress_scale = ENV_SPECS[cfg.env.name].progress_scale
     pool = build_judge_pool(cfg.judge, run_dir=run_dir, seed=cfg.seed)
