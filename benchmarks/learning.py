@@ -35,6 +35,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="default: the cpu preset's")
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--threshold", type=float, default=0.9)
+    parser.add_argument(
+        "--tag",
+        default="",
+        help="label of a variant (e.g. topview): runs/bench/<env>/<method>-<tag>/seed<k>",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
@@ -42,8 +47,9 @@ def main() -> None:
     results = []
     run_dirs: dict[str, list[Path]] = {}
     for method in args.methods:
+        label = f"{method}-{args.tag}" if args.tag else method
         for seed in args.seeds:
-            run_dir = Path("runs/bench") / args.env / method / f"seed{seed}"
+            run_dir = Path("runs/bench") / args.env / label / f"seed{seed}"
             argv = [
                 "--env",
                 args.env,
@@ -66,7 +72,7 @@ def main() -> None:
             results.append(
                 {
                     "env": args.env,
-                    "method": method,
+                    "method": label,
                     "seed": seed,
                     **{
                         k: summary[k]
@@ -79,7 +85,7 @@ def main() -> None:
                     "steps_per_s": summary["steps"] / max(summary["wall_time_s"], 1e-9),
                 }
             )
-            run_dirs.setdefault(method, []).append(run_dir)
+            run_dirs.setdefault(label, []).append(run_dir)
             print(json.dumps(results[-1]), flush=True)
 
     args.out.mkdir(parents=True, exist_ok=True)
