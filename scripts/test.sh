@@ -6,4 +6,4 @@ bash scripts/setup.sh >/dev/null
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 .venv/bin/ruff check src tests benchmarks
 .venv/bin/mypy
-.venv/bin/pytest -q -p no:cacheprovider "$@"
+.venv/bin/pytest -p no:cacheprovider "$@"
