@@ -137,7 +137,8 @@ def test_feedback_rounds_climb_with_an_oracle_teacher(rows):
     assert source.target is not None and len(source.goals) <= source.cfg.buffer_capacity + 4
 
 
-def test_train_end_to_end_writes_the_method_metrics_and_pictures(tmp_path):
+def train_cartpole_debug(run_dir, steps, *extra):
+    """A debug-preset GoalLadder run on CartPole; returns its summary and last log line."""
     cfg = train_config_from_argv(
         [
             "--env",
@@ -146,15 +147,20 @@ def test_train_end_to_end_writes_the_method_metrics_and_pictures(tmp_path):
             "debug",
             "--no-progress-bar",
             "--steps",
-            "400",
+            str(steps),
             "--run-dir",
-            str(tmp_path),
+            str(run_dir),
+            *extra,
         ]
     )
     summary = run_training(cfg, prepare(cfg))
+    last = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[-1])
+    return summary, last
+
+
+def test_train_end_to_end_writes_the_method_metrics_and_pictures(tmp_path):
+    summary, last = train_cartpole_debug(tmp_path, 400)
     assert summary["steps"] == 400
-    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    last = rows[-1]
     for key in (
         "goals/top_progress",
         "goals/top_rating",
@@ -177,41 +183,13 @@ def test_greedy_and_capacity_ablations_run(tmp_path):
         ["--goalladder.pair-selection", "top-rivals"],
         ["--goalladder.terminal-rule", "absorbing"],
     ):
-        cfg = train_config_from_argv(
-            [
-                "--env",
-                "cartpole",
-                "--preset",
-                "debug",
-                "--no-progress-bar",
-                "--steps",
-                "250",
-                "--run-dir",
-                str(tmp_path / extra[-1]),
-                *extra,
-            ]
-        )
-        assert run_training(cfg, prepare(cfg))["steps"] == 250
+        summary, _ = train_cartpole_debug(tmp_path / extra[-1], 250, *extra)
+        assert summary["steps"] == 250
 
 
 def test_a_spent_budget_stops_queries_and_training_goes_on(tmp_path, capsys):
-    cfg = train_config_from_argv(
-        [
-            "--env",
-            "cartpole",
-            "--preset",
-            "debug",
-            "--no-progress-bar",
-            "--steps",
-            "400",
-            "--run-dir",
-            str(tmp_path),
-            "--judge.max-queries",
-            "5",
-        ]
-    )
-    assert run_training(cfg, prepare(cfg))["steps"] == 400
-    last = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    summary, last = train_cartpole_debug(tmp_path, 400, "--judge.max-queries", "5")
+    assert summary["steps"] == 400
     assert last["vlm/queries"] == 5 and last["vlm/budget_exhausted"] == 1
     assert last["vlm/budget_skipped"] > 0
     assert "budget is spent" in capsys.readouterr().err

@@ -109,16 +109,7 @@ class ReplayBuffer:
 
     def bytes_per_transition(self) -> int:
         """RAM the buffer holds per transition (frames counted only when not memory-mapped)."""
-        arrays: list[np.ndarray] = [
-            self.obs,
-            self.next_obs,
-            self.action,
-            self.reward,
-            self.env_reward,
-        ]
-        arrays += [self.not_done, self.progress, self.episode]
-        if self.latents is not None:
-            arrays.append(self.latents)
+        arrays = [getattr(self, n) for n in self._SAVED if getattr(self, n) is not None]
         per_row = sum(a.itemsize * int(np.prod(a.shape[1:])) for a in arrays)
         if self.frames is not None and self.frames.path is None:
             per_row += self.frames.bytes_per_frame
@@ -203,20 +194,22 @@ class ReplayBuffer:
         )
 
     # -- checkpointing ------------------------------------------------------------------------
+    _SAVED = (
+        "obs",
+        "next_obs",
+        "action",
+        "reward",
+        "env_reward",
+        "not_done",
+        "progress",
+        "episode",
+        "latents",
+    )
+
     def state_dict(self) -> dict[str, object]:
         n = len(self)
         state: dict[str, object] = {"total_added": self.total_added}
-        for name in (
-            "obs",
-            "next_obs",
-            "action",
-            "reward",
-            "env_reward",
-            "not_done",
-            "progress",
-            "episode",
-            "latents",
-        ):
+        for name in self._SAVED:
             array = getattr(self, name)
             state[name] = None if array is None else array[:n].copy()
         state["frames"] = None if self.frames is None else self.frames.state_dict()
@@ -225,17 +218,7 @@ class ReplayBuffer:
     def load_state_dict(self, state: dict) -> None:
         self.total_added = int(state["total_added"])
         n = len(self)
-        for name in (
-            "obs",
-            "next_obs",
-            "action",
-            "reward",
-            "env_reward",
-            "not_done",
-            "progress",
-            "episode",
-            "latents",
-        ):
+        for name in self._SAVED:
             array = getattr(self, name)
             if array is not None and state.get(name) is not None:
                 array[:n] = state[name]
