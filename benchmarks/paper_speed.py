@@ -31,6 +31,7 @@ def main() -> None:
     parser.add_argument("--device", default="auto")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args, extra = parser.parse_known_args()
+    extra = [a for a in extra if a != "--"]
     with tempfile.TemporaryDirectory() as tmp:
         command = [
             sys.executable,
@@ -68,6 +69,8 @@ def main() -> None:
         if process.poll() is None:
             process.send_signal(signal.SIGTERM)
             process.wait(timeout=600)
+        if process.returncode not in (0, -signal.SIGTERM):
+            raise SystemExit(f"the training run failed (exit {process.returncode})")
         lines = (Path(tmp) / "metrics.jsonl").read_text().splitlines()
         rows = [json.loads(line) for line in lines if line.strip()]
         meta = json.loads((Path(tmp) / "meta.json").read_text())

@@ -77,6 +77,8 @@ def parse_dataclass(cls: type[T], default: T, argv: list[str], prog: str) -> T:
     except SystemExit as exit_:
         lines = [ln.strip() for ln in captured.getvalue().splitlines()]
         lines = [ln for ln in lines if ln and set(ln) != {"-"} and not ln.startswith("For full")]
+        if len(lines) >= 2 and lines[1].startswith(lines[0]):
+            lines = lines[1:]  # the panel's title repeats the message's start
         fail(": ".join(lines[:2]) if lines else f"invalid arguments (exit {exit_.code})")
 
 
