@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -109,13 +110,74 @@ def relabel_vs_encoder(trainer: Any) -> dict[str, float]:
     }
 
 
+def relabel_at_scale(frame_size: int, frames: int) -> dict[str, float]:
+    """Relabel a replay of ``frames`` memory-mapped frames of ``frame_size`` px, evicted from
+    the page cache first (so they are read from disk), against the encoder on frames in RAM."""
+    from goalladder.config import GoalLadderConfig
+    from goalladder.judges.config import JudgeConfig
+    from goalladder.judges.factory import build_judge_pool
+    from goalladder.method.goalladder import GoalLadderReward
+    from goalladder.rl.replay import ReplayBuffer
+
+    cfg = GoalLadderConfig(relabel_batch_size=256)
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "frames.u8"
+        shape = (frame_size, frame_size, 3)
+        replay = ReplayBuffer(frames, 4, 1, frame_shape=shape, frame_path=path, latent_dim=16)
+        block = rng.integers(0, 256, size=(64, *shape), dtype=np.uint8)
+        for i in range(frames):
+            replay.add(np.zeros(4), np.zeros(1), 0.0, np.zeros(4), False, frame=block[i % 64])
+        pool = build_judge_pool(JudgeConfig(), run_dir=None, seed=0)
+        source = GoalLadderReward(
+            cfg,
+            frame_size=frame_size,
+            instruction="x",
+            pool=pool,
+            device=torch.device("cpu"),
+            seed=0,
+            picture_dir=None,
+        )
+        source.goals.seed_with([block[0]], [0.0], step=0)
+        source.target = source.goals.top
+        source.target_latent = encode_mean(source.encoder, block[:1])[0]
+        in_memory = np.array(replay.frames[: min(frames, 2048)])
+        start = time.perf_counter()
+        encode_mean(source.encoder, in_memory, batch_size=cfg.relabel_batch_size)
+        raw = len(in_memory) / (time.perf_counter() - start)
+        assert replay.frames is not None
+        replay.frames.flush()
+        with open(path, "rb") as handle:  # evict the file from the page cache
+            os.posix_fadvise(handle.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
+        start = time.perf_counter()
+        source.relabel(replay)
+        relabel = frames / (time.perf_counter() - start)
+        pool.close()
+    return {
+        "frame_size": frame_size,
+        "frames": frames,
+        "relabel_frames_per_s": relabel,
+        "encoder_frames_per_s": raw,
+        "relabel_over_encoder": relabel / raw,
+        "frames_bytes_on_disk": frames * int(np.prod(shape)),
+        "ram_bytes_per_transition": replay.bytes_per_transition(),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--envs", nargs="+", default=["cartpole", "drawer-close"])
+    parser.add_argument("--envs", nargs="*", default=["cartpole", "drawer-close"])
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--relabel-frame-size", type=int, default=256)
+    parser.add_argument(
+        "--relabel-frames",
+        type=int,
+        default=0,
+        help="also relabel this many memory-mapped frames (0: skip)",
+    )
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
     torch.set_num_threads(2)
@@ -172,7 +234,20 @@ def main() -> None:
             )
         )
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "loop_speed.json").write_text(json.dumps(report, indent=2) + "\n")
+    if args.envs:
+        (args.out / "loop_speed.json").write_text(json.dumps(report, indent=2) + "\n")
+    if args.relabel_frames:
+        scale = relabel_at_scale(args.relabel_frame_size, args.relabel_frames)
+        (args.out / "relabel_at_scale.json").write_text(json.dumps(scale, indent=2) + "\n")
+        print(
+            f"\n== relabel of {scale['frames']} memory-mapped {scale['frame_size']} px frames "
+            f"({scale['frames_bytes_on_disk'] / 1e9:.2f} GB on disk, read from disk) =="
+        )
+        print(
+            f"(2) relabel {scale['relabel_frames_per_s']:.0f} frames/s / encoder "
+            f"{scale['encoder_frames_per_s']:.0f} frames/s = {scale['relabel_over_encoder']:.2f}; "
+            f"RAM per transition {scale['ram_bytes_per_transition']} B"
+        )
 
 
 if __name__ == "__main__":
