@@ -33,6 +33,26 @@ from goalladder.report.plots import read_metrics
 from goalladder.runner import build_trainer, prepare
 
 
+def timing_run_flags(steps: int) -> list[str]:
+    """Flags of a run made only to be timed: no pre-training, evaluation or checkpoint
+    before the end, a log line every 250 steps."""
+    return [
+        "--steps",
+        str(steps),
+        "--no-progress-bar",
+        "--pretrain-steps",
+        "0",
+        "--log-every",
+        "250",
+        "--eval-every",
+        str(10 * steps),
+        "--eval-episodes",
+        "1",
+        "--checkpoint-every",
+        str(10 * steps),
+    ]
+
+
 def run(env: str, method: str, preset: str, steps: int, extra: list[str]) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         argv = [
@@ -42,23 +62,11 @@ def run(env: str, method: str, preset: str, steps: int, extra: list[str]) -> dic
             method,
             "--preset",
             preset,
-            "--steps",
-            str(steps),
             "--run-dir",
             tmp,
-            "--no-progress-bar",
             "--seed-steps",
             "500",
-            "--pretrain-steps",
-            "0",
-            "--log-every",
-            "250",
-            "--eval-every",
-            str(10 * steps),
-            "--eval-episodes",
-            "1",
-            "--checkpoint-every",
-            str(10 * steps),
+            *timing_run_flags(steps),
             *extra,
         ]
         cfg = train_config_from_argv(argv)

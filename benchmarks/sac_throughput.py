@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import torch
+from loop_speed import timing_run_flags  # benchmarks/ is on sys.path when run as a script
 
 from goalladder.cli import train_config_from_argv
 from goalladder.envs import make_env
@@ -36,14 +37,11 @@ def ours(env: str, steps: int, batch: int, hidden: int, depth: int, lr: float, s
             "oracle",
             "--preset",
             "paper",
-            "--steps",
-            str(steps),
             "--seed",
             str(seed),
             "--run-dir",
             tmp,
             "--fresh",
-            "--no-progress-bar",
             "--sac.batch-size",
             str(batch),
             "--sac.hidden-dim",
@@ -54,18 +52,9 @@ def ours(env: str, steps: int, batch: int, hidden: int, depth: int, lr: float, s
             str(lr),
             "--sac.critic-lr",
             str(lr),
-            "--pretrain-steps",
-            "0",
-            "--log-every",
-            "250",
-            "--eval-every",
-            str(10 * steps),
-            "--eval-episodes",
-            "1",
-            "--checkpoint-every",
-            str(10 * steps),
             "--device",
             "cpu",
+            *timing_run_flags(steps),
         ]
         cfg = train_config_from_argv(argv)
         run_training(cfg, prepare(cfg))

@@ -63,6 +63,24 @@ def test_envs_lists_the_seven_tasks(capsys):
     assert "is pole balanced upright" in out
 
 
+def train_oracle_debug(run_dir: Path, steps: int, *extra: str) -> dict:
+    cfg = train_config_from_argv(
+        [
+            "--env",
+            "cartpole",
+            "--method",
+            "oracle",
+            *DEBUG,
+            "--steps",
+            str(steps),
+            "--run-dir",
+            str(run_dir),
+            *extra,
+        ]
+    )
+    return run_training(cfg, prepare(cfg))
+
+
 def strip_times(rows):
     return [{k: v for k, v in row.items() if not k.startswith("time/")} for row in rows]
 
@@ -74,20 +92,7 @@ def read_rows(run_dir: Path):
 def test_same_seed_same_metrics(tmp_path):
     rows = []
     for name in ("a", "b"):
-        cfg = train_config_from_argv(
-            [
-                "--env",
-                "cartpole",
-                "--method",
-                "oracle",
-                *DEBUG,
-                "--steps",
-                "300",
-                "--run-dir",
-                str(tmp_path / name),
-            ]
-        )
-        run_training(cfg, prepare(cfg))
+        train_oracle_debug(tmp_path / name, 300)
         rows.append(strip_times(read_rows(tmp_path / name)))
     assert rows[0] == rows[1]
     assert len(rows[0]) == 3 and "train/critic_loss" in rows[0][-1]
@@ -149,43 +154,16 @@ def test_sigkill_then_rerun_resumes_from_checkpoint(tmp_path):
 
 
 def test_rerun_of_a_finished_run_does_no_more_steps_and_fresh_starts_over(tmp_path):
-    base = [
-        "--env",
-        "cartpole",
-        "--method",
-        "oracle",
-        *DEBUG,
-        "--steps",
-        "200",
-        "--run-dir",
-        str(tmp_path),
-    ]
-    cfg = train_config_from_argv(base)
-    run_training(cfg, prepare(cfg))
+    train_oracle_debug(tmp_path, 200)
     first = read_rows(tmp_path)
-    cfg = train_config_from_argv(base)
-    assert run_training(cfg, prepare(cfg))["steps"] == 200
+    assert train_oracle_debug(tmp_path, 200)["steps"] == 200
     assert read_rows(tmp_path) == first
-    cfg = train_config_from_argv([*base, "--fresh"])
-    run_training(cfg, prepare(cfg))
+    train_oracle_debug(tmp_path, 200, "--fresh")
     assert strip_times(read_rows(tmp_path)) == strip_times(first)
 
 
 def test_eval_writes_a_video(tmp_path):
-    cfg = train_config_from_argv(
-        [
-            "--env",
-            "cartpole",
-            "--method",
-            "oracle",
-            *DEBUG,
-            "--steps",
-            "200",
-            "--run-dir",
-            str(tmp_path),
-        ]
-    )
-    run_training(cfg, prepare(cfg))
+    train_oracle_debug(tmp_path, 200)
     result = run_cli("eval", str(tmp_path), "--episodes", "2")
     assert result.returncode == 0, result.stderr
     out = json.loads(result.stdout.strip().splitlines()[-1])

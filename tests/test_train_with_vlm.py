@@ -98,14 +98,13 @@ def test_goalladder_with_an_openai_compatible_server(server, tmp_path):
                 assert SECRET.encode() not in path.read_bytes(), path
 
 
+def cli_train(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "goalladder.cli", "train", "--env", "cartpole", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+
+
 def test_unreachable_endpoint_fails_at_start_up(tmp_path):
-    command = [
-        sys.executable,
-        "-m",
-        "goalladder.cli",
-        "train",
-        "--env",
-        "cartpole",
+    result = cli_train(
         "--preset",
         "debug",
         "--judge",
@@ -114,8 +113,7 @@ def test_unreachable_endpoint_fails_at_start_up(tmp_path):
         "http://127.0.0.1:9/v1",
         "--run-dir",
         str(tmp_path / "run"),
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    )
     assert result.returncode == 2
     lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "goalladder: error:" in lines[0], result.stderr
@@ -124,18 +122,6 @@ def test_unreachable_endpoint_fails_at_start_up(tmp_path):
 
 def test_missing_key_fails_at_start_up(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("GEMINI_API_KEY", "GOOGLE_API_KEY")}
-    command = [
-        sys.executable,
-        "-m",
-        "goalladder.cli",
-        "train",
-        "--env",
-        "cartpole",
-        "--judge",
-        "gemini",
-        "--run-dir",
-        str(tmp_path / "run"),
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+    result = cli_train("--judge", "gemini", "--run-dir", str(tmp_path / "run"), env=env)
     assert result.returncode == 2
     assert "GEMINI_API_KEY" in result.stderr and len(result.stderr.strip().splitlines()) == 1
