@@ -359,3 +359,31 @@ def test_large_frames_and_full_quality_render() -> None:
     frame = _frame(env)
     assert frame.shape == (512, 512, 3) and frame.std() > 5
     env.close()
+
+
+@metaworld_only
+def test_coarse_render_model_looks_the_same_and_keeps_physics() -> None:
+    import mujoco
+
+    from goalladder.envs.mesh_lod import cell_for_frame_size, coarse_render_model
+
+    env = make_env("drawer-close", seed=0, frame_size=64)
+    env.reset()
+    for _ in range(20):
+        env.step(np.array([0.5, 0.3, -0.2, 0.0], np.float32))
+    model = _model(env)
+    faces_before = model.mesh_face.copy()
+    coarse = coarse_render_model(model, cell_for_frame_size(64))
+    assert coarse.mesh_facenum.sum() < model.mesh_facenum.sum() / 3
+    assert np.array_equal(model.mesh_face, faces_before)  # physics' model untouched
+
+    data = env.get_wrapper_attr("sawyer").data
+    frames = []
+    for render_model in (model, coarse):
+        renderer = mujoco.Renderer(render_model, 64, 64)
+        renderer.update_scene(data, camera="corner")
+        frames.append(renderer.render().astype(np.int16))
+        renderer.close()
+    changed = np.abs(frames[0] - frames[1]).max(axis=-1) > 30
+    assert frames[0].std() > 5 and changed.mean() < 0.03
+    env.close()
