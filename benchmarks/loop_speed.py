@@ -1,6 +1,8 @@
 """Where a training step's time goes, and what GoalLadder costs over plain SAC.
 
     python benchmarks/loop_speed.py --envs cartpole drawer-close --steps 2000 --rounds 1
+    python benchmarks/loop_speed.py --envs drawer-close --tag vae8 -- \
+        --goalladder.vae-update-every 8
 
 Prints, measured side by side in this one process on the same task and preset:
   (1) GoalLadder env steps/s against oracle SAC env steps/s (once learning has started);
@@ -186,10 +188,16 @@ def main() -> None:
         default=0,
         help="also relabel this many memory-mapped frames (0: skip)",
     )
+    parser.add_argument(
+        "--tag", default="", help="label of a variant run with extra flags: results as <env>-<tag>"
+    )
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
     torch.set_num_threads(2)
-    report: dict[str, Any] = {"preset": args.preset, "steps": args.steps, "envs": {}}
+    path = args.out / "loop_speed.json"
+    # Merged with earlier invocations (other tasks or variants).
+    report: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"envs": {}}
+    report |= {"preset": args.preset, "steps": args.steps}
     for env in args.envs:
         rounds: dict[str, list[dict[str, Any]]] = {"oracle": [], "goalladder": []}
         for _ in range(args.rounds):
@@ -216,8 +224,9 @@ def main() -> None:
                 )
             },
         }
-        report["envs"][env] = entry
-        print(f"\n== {env} ({args.preset} preset) ==")
+        label = f"{env}-{args.tag}" if args.tag else env
+        report["envs"][label] = entry | {"extra_flags": extra}
+        print(f"\n== {label} ({args.preset} preset{' ' + ' '.join(extra) if extra else ''}) ==")
         print(f"(1) steps/s: goalladder {ladder:.1f} / oracle {oracle:.1f} = {ladder / oracle:.2f}")
         print(
             f"(2) relabel {entry['relabel_frames_per_s']:.0f} frames/s / encoder "
@@ -243,7 +252,7 @@ def main() -> None:
         )
     args.out.mkdir(parents=True, exist_ok=True)
     if args.envs:
-        (args.out / "loop_speed.json").write_text(json.dumps(report, indent=2) + "\n")
+        path.write_text(json.dumps(report, indent=2) + "\n")
     if args.relabel_frames:
         scale = relabel_at_scale(args.relabel_frame_size, args.relabel_frames)
         (args.out / "relabel_at_scale.json").write_text(json.dumps(scale, indent=2) + "\n")
