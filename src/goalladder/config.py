@@ -59,6 +59,9 @@ class GoalLadderConfig:
     """No-ELO ablation: a discovery win becomes the target at once."""
     reward_gamma: float = 20.0
     """Exponent applied to the min-max normalised closeness."""
+    target_switch_margin: float = 0.0
+    """Keep the current target unless the new top outrates it by this much (paper: 0, the
+    top always becomes the target). Near-equal goals then stop swapping the target."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

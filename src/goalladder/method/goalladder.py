@@ -170,12 +170,20 @@ class GoalLadderReward:
         """Prune, refresh the reward encoder, take the top goal as target, relabel everything."""
         self.goals.prune(step=step)
         self.encoder = self.vae.make_frozen_copy()
-        self.target = self.goals.top
+        self.target = self._next_target()
         self.target_latent = encode_mean(self.encoder, self.target.frame[None])[0]
         self.relabel(replay)
         if self.picture_dir is not None:
             save_goal_buffer_picture(self.goals.ranked(), self.picture_dir, step, self.target.uid)
             save_rating_plot(self.goals.history(), self.picture_dir / "ratings.png")
+
+    def _next_target(self) -> Candidate:
+        """The top goal, unless the current target is still held and rated within the margin."""
+        top = self.goals.top
+        current = None if self.target is None else self.goals.get(self.target.uid)
+        if current is not None and top.rating - current.rating < self.cfg.target_switch_margin:
+            return current
+        return top
 
     @torch.inference_mode()
     def relabel(self, replay: ReplayBuffer) -> None:
