@@ -197,7 +197,6 @@ def main() -> None:
     path = args.out / "loop_speed.json"
     # Merged with earlier invocations (other tasks or variants).
     report: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"envs": {}}
-    report |= {"preset": args.preset, "steps": args.steps}
     for env in args.envs:
         rounds: dict[str, list[dict[str, Any]]] = {"oracle": [], "goalladder": []}
         for _ in range(args.rounds):
@@ -225,7 +224,11 @@ def main() -> None:
             },
         }
         label = f"{env}-{args.tag}" if args.tag else env
-        report["envs"][label] = entry | {"extra_flags": extra}
+        report["envs"][label] = entry | {
+            "preset": args.preset,
+            "steps": args.steps,
+            "extra_flags": extra,
+        }
         print(f"\n== {label} ({args.preset} preset{' ' + ' '.join(extra) if extra else ''}) ==")
         print(f"(1) steps/s: goalladder {ladder:.1f} / oracle {oracle:.1f} = {ladder / oracle:.2f}")
         print(

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from goalladder.config import suite_of
 from goalladder.envs import expert_policy, make_env
 from goalladder.method.latent_reward import LatentReward, latent_distances
 from goalladder.method.vae import ConvVAE, VAETrainer, encode_mean
@@ -169,6 +170,10 @@ def main() -> None:
     parser.add_argument("--torch-threads", type=int, default=2)
     parser.add_argument("--tag", default="")
     args = parser.parse_args()
+    if suite_of(args.env) != "metaworld":
+        parser.error(
+            "--env must be a Metaworld task (the arm-pose score reads the hand's position)"
+        )
     torch.set_num_threads(args.torch_threads)
 
     path = RESULTS / f"reward_probe_{args.env}.json"
