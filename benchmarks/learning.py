@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+from typing import Any
 
 from goalladder.cli import train_config_from_argv
 from goalladder.report.plots import plot_learning_curves, read_metrics
@@ -25,6 +25,31 @@ def first_step_reaching(rows: list[dict], key: str, threshold: float) -> int | N
         if row.get(key) is not None and row[key] >= threshold:
             return int(row["step"])
     return None
+
+
+def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
+    """The run's evaluations, and whether a success learned from the reward held: success
+    seen while the policy still explores by state entropy (pre-training) does not count, and
+    of the evaluations from the first one after it that reached the threshold, the record
+    says how many did (a success reached once and lost is not one that holds)."""
+    config = json.loads((run_dir / "config.json").read_text())
+    every, last_step = int(config["eval_every"]), int(config["steps"])
+    learning_from = int(config["seed_steps"]) + int(config["pretrain_steps"])
+    curve = [
+        [int(r["step"]), float(r["eval/success"])]
+        for r in read_metrics(run_dir)
+        if "eval/success" in r and (r["step"] % every == 0 or r["step"] == last_step)
+    ]
+    after = [(step, success) for step, success in curve if step > learning_from]
+    first = next((i for i, (_, success) in enumerate(after) if success >= threshold), None)
+    since = [] if first is None else [success for _, success in after[first:]]
+    return {
+        "pretrain_steps": int(config["pretrain_steps"]),
+        "eval_curve": curve,
+        "first_step_after_pretraining_ge_threshold": None if first is None else after[first][0],
+        "evals_since_first": len(since),
+        "evals_since_first_ge_threshold": sum(s >= threshold for s in since),
+    }
 
 
 def main() -> None:
@@ -83,6 +108,7 @@ def main() -> None:
                     ),
                     "vlm_queries": last.get("vlm/queries"),
                     "steps_per_s": summary["steps"] / max(summary["wall_time_s"], 1e-9),
+                    **eval_record(run_dir, args.threshold),
                 }
             )
             run_dirs.setdefault(label, []).append(run_dir)
@@ -95,6 +121,10 @@ def main() -> None:
     earlier = json.loads(path.read_text()) if path.exists() else []
     ran = {(r["method"], r["seed"]) for r in results}
     results = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
+    for r in results:  # earlier rows too, from their run directories where they still are
+        run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
+        if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
+            r.update(eval_record(run_dir, args.threshold))
     (args.out / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
     for r in results:
         run_dirs.setdefault(r["method"], [])
@@ -109,18 +139,26 @@ def main() -> None:
     )
     header = (
         f"{'method':<12} {'seed':>4} {'final':>6} {'best':>6} {'first>=thr':>10} "
-        f"{'steps':>8} {'wall s':>8} {'steps/s':>8} {'queries':>8}"
+        f"{'steps':>8} {'wall s':>8} {'steps/s':>8} {'queries':>8} {'held':>6}"
     )
     print(header)
     for r in results:
         first = r["first_step_success_ge_threshold"] or "-"
         queries = r["vlm_queries"] if r["vlm_queries"] is not None else "-"
+        # Of the evaluations since the first one that reached the threshold after any
+        # pre-training, how many did.
+        held = (
+            f"{r['evals_since_first_ge_threshold']}/{r['evals_since_first']}"
+            if r.get("evals_since_first")
+            else "-"
+        )
         print(
             f"{r['method']:<12} {r['seed']:>4} {r['final_eval_success'] or 0:>6.2f} "
             f"{r['best_eval_success'] or 0:>6.2f} {first:>10} "
-            f"{r['steps']:>8} {r['wall_time_s']:>8.0f} {r['steps_per_s']:>8.1f} {queries:>8}"
+            f"{r['steps']:>8} {r['wall_time_s']:>8.0f} {r['steps_per_s']:>8.1f} {queries:>8} "
+            f"{held:>6}"
         )
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -167,3 +167,6 @@ def test_config_presets_exist(bad):
     gym = preset_config("cartpole", "oracle", "paper")
     assert (gym.sac.hidden_dim, gym.sac.hidden_depth, gym.sac.batch_size) == (1024, 2, 1024)
     assert gym.sac.actor_lr == 5e-4 and gym.goalladder.feedback_every == 2000
+    # PEBBLE's state-entropy pre-training on Metaworld in the cpu preset as in the paper's.
+    assert preset_config("drawer-close", "goalladder", "cpu").pretrain_steps == 9000
+    assert preset_config("cartpole", "goalladder", "cpu").pretrain_steps == 0

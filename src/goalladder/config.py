@@ -102,7 +102,8 @@ class TrainConfig:
     seed_steps: int = 1000
     """Steps of uniformly random actions before learning starts."""
     pretrain_steps: int = 0
-    """PEBBLE's unsupervised state-entropy pre-training steps after the seed steps."""
+    """PEBBLE's unsupervised state-entropy pre-training steps after the seed steps (the
+    cpu and paper presets: 9000 on Metaworld, as the paper)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     eval_every: int = 5000
@@ -179,6 +180,12 @@ def preset_config(
         cfg.goalladder.vae_batch_size = 32
         cfg.goalladder.vae_update_every = 8
         cfg.steps = {"cartpole": 30_000, "mountaincar": 100_000}.get(env_name, 300_000)
+        if not gym:
+            # PEBBLE's state-entropy pre-training, as the paper runs Metaworld: its varied
+            # frames train the VAE on the arm and the task's object moving apart, and on
+            # drawer-close it was the one change that made a learned success hold for
+            # several evaluations (benchmarks/README.md).
+            cfg.pretrain_steps = 9000
         cfg.eval_every = 2000 if env_name == "cartpole" else 5000
         cfg.checkpoint_every = 5000
         cfg.torch_threads = 2
