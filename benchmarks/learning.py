@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from goalladder.cli import train_config_from_argv
-from goalladder.report.plots import plot_learning_curves, read_metrics
+from goalladder.report.plots import plot_learning_curves, plot_runs_grid, read_metrics
 from goalladder.runner import prepare, run_training
 
 
@@ -131,12 +131,17 @@ def main() -> None:
         run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
         if run_dir not in run_dirs[r["method"]]:
             run_dirs[r["method"]].append(run_dir)
+    # Together: the untagged methods and this invocation's; each label apart: all of them.
+    ran_labels = {r["method"] for r in results if r["method"] in args.methods} | {
+        label for label, _ in ran
+    }
     plot_learning_curves(
-        run_dirs,
+        {label: dirs for label, dirs in run_dirs.items() if label in ran_labels},
         args.out / f"{stem}.png",
         keys=("eval/success", "eval/return"),
         title=f"{args.env} ({args.preset})",
     )
+    plot_runs_grid(run_dirs, args.out / f"{stem}_runs.png", title=f"{args.env}: every run")
     header = (
         f"{'method':<12} {'seed':>4} {'final':>6} {'best':>6} {'first>=thr':>10} "
         f"{'steps':>8} {'wall s':>8} {'steps/s':>8} {'queries':>8} {'held':>6}"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +12,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.ticker import FuncFormatter
 
 
 def save_goal_buffer_picture(
@@ -98,6 +99,50 @@ def plot_learning_curves(
         ax.legend(fontsize=8)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_runs_grid(
+    runs: Mapping[str, Sequence[Path]], path: Path, key: str = "eval/success", title: str = ""
+) -> None:
+    """One panel per label, one line per seed: many variants of a method stay readable. A
+    dashed line marks where the reward starts to be used (after seed and pre-training steps)."""
+    labels = [label for label, run_dirs in runs.items() if run_dirs]
+    columns = min(4, max(len(labels), 1))
+    rows = (len(labels) + columns - 1) // columns or 1
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(3.4 * columns, 2.3 * rows), squeeze=False, sharex=True, sharey=True
+    )
+    for ax in axes.flat[len(labels) :]:
+        ax.axis("off")
+    for ax, label in zip(axes.flat, labels, strict=False):
+        for run_dir in runs[label]:
+            points = [(r["step"], r[key]) for r in read_metrics(run_dir) if r.get(key) is not None]
+            if points:
+                steps, values = zip(*points, strict=True)
+                ax.plot(steps, values, lw=1.2, drawstyle="steps-post", label=run_dir.name)
+            config = run_dir / "config.json"
+            if config.exists():
+                cfg = json.loads(config.read_text())
+                start = int(cfg.get("seed_steps", 0)) + int(cfg.get("pretrain_steps", 0))
+                ax.axvline(start, color="grey", ls="--", lw=0.8)
+        ax.set_title(label, fontsize=8)
+        ax.grid(alpha=0.3)
+        if len(runs[label]) > 1:
+            ax.legend(fontsize=6, loc="lower right")
+    for ax in axes[:, 0]:
+        ax.set_ylabel(key, fontsize=8)
+    for index, ax in enumerate(axes.flat[: len(labels)]):
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
+        ax.tick_params(labelsize=7)
+        if index + columns >= len(labels):  # nothing drawn below: this panel shows the axis
+            ax.tick_params(labelbottom=True)
+            ax.set_xlabel("environment step", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
