@@ -128,14 +128,18 @@ def test_target_switch_margin_keeps_the_target_among_near_equal_goals(rows):
     assert source.target.uid == third.uid
 
 
-def test_a_new_transition_gets_the_relabel_reward_of_its_frame(rows):
-    source = make_source()
+@pytest.mark.parametrize("normalisation", ["min-max", "rank"])
+def test_a_new_transition_gets_the_relabel_reward_of_its_frame(rows, normalisation):
+    source = make_source(reward_normalisation=normalisation, reward_gamma=2.0)
     replay = filled_replay(source, rows[:40], capacity=40)
     source.on_episode_end(replay, np.arange(40))
     source.update_target(step=30, replay=replay)
     _obs, _action, reward, _next_obs, frame, _progress = rows[5]
     new_reward, latent = source.reward_of_new(reward, frame)
-    assert new_reward == pytest.approx(float(replay.reward[5, 0]), abs=1e-3)
+    # Encoded alone or in a batch, a frame's distance differs in the last bits: under rank
+    # normalisation that can move it past one neighbour, a 1/40 step of closeness.
+    tolerance = 1e-3 if normalisation == "min-max" else 2.0 / 40 + 1e-3
+    assert new_reward == pytest.approx(float(replay.reward[5, 0]), abs=tolerance)
     np.testing.assert_allclose(latent, replay.latents[5], atol=1e-5)
 
 

@@ -68,3 +68,41 @@ def test_state_dict_round_trip():
     empty = LatentReward()
     empty.load_state_dict(LatentReward().state_dict())
     assert not empty.fitted
+
+
+def test_rank_closeness_by_hand():
+    reward = LatentReward(gamma=1.0, normalisation="rank")
+    reward.fit(torch.tensor([4.0, 1.0, 3.0, 2.0]))
+    # The share of fitted distances at least as far: 1 -> 4/4, 2.5 -> 2/4, 4 -> 1/4, 9 -> 0.
+    torch.testing.assert_close(
+        reward(torch.tensor([0.5, 1.0, 2.5, 4.0, 9.0])), torch.tensor([1.0, 1.0, 0.5, 0.25, 0.0])
+    )
+
+
+def test_rank_reward_keeps_its_scale_when_the_encoder_changes():
+    """A refreshed encoder that stretches or squashes the distances, keeping their order,
+    leaves every rank reward as it was; min-max rewards move (here their mean)."""
+    torch.manual_seed(0)
+    distances = torch.rand(5000) + 0.1
+    reshaped = 4.0 * distances**3  # the same order, another geometry
+    means = {}
+    for normalisation in ("rank", "min-max"):
+        before, after = (LatentReward(20.0, normalisation) for _ in range(2))  # type: ignore[arg-type]
+        before.fit(distances)
+        after.fit(reshaped)
+        means[normalisation] = (float(before(distances).mean()), float(after(reshaped).mean()))
+        if normalisation == "rank":
+            torch.testing.assert_close(before(distances), after(reshaped))
+    assert means["rank"][0] == pytest.approx(1 / 21, rel=0.01)
+    assert abs(means["min-max"][0] - means["min-max"][1]) > 0.01
+
+
+def test_rank_state_round_trip_scores_new_distances_alike():
+    reward = LatentReward(gamma=5.0, normalisation="rank")
+    reward.fit(torch.rand(100))
+    restored = LatentReward(gamma=1.0)
+    restored.load_state_dict(reward.state_dict())
+    probe = torch.linspace(-0.1, 1.1, 50)
+    torch.testing.assert_close(restored(probe), reward(probe))
+    with pytest.raises(ValueError):
+        LatentReward(normalisation="z-score")  # type: ignore[arg-type]

@@ -58,7 +58,11 @@ class GoalLadderConfig:
     greedy: bool = False
     """No-ELO ablation: a discovery win becomes the target at once."""
     reward_gamma: float = 20.0
-    """Exponent applied to the min-max normalised closeness."""
+    """Exponent applied to the normalised closeness."""
+    reward_normalisation: Literal["min-max", "rank"] = "min-max"
+    """Closeness of a frame to the target: min-max of the latent distance over the replay
+    (paper), or rank, the share of the replay's frames at least as far (a scale that a
+    refreshed encoder cannot change)."""
     target_switch_margin: float = 0.0
     """Keep the current target unless the new top outrates it by this much (paper: 0, the
     top always becomes the target). Near-equal goals then stop swapping the target."""

@@ -70,7 +70,9 @@ class GoalLadderReward:
             elo_step=cfg.elo_step,
             no_decision_as_draw=cfg.no_decision_as_draw,
         )
-        self.closeness = LatentReward(gamma=cfg.reward_gamma)
+        self.closeness = LatentReward(
+            gamma=cfg.reward_gamma, normalisation=cfg.reward_normalisation
+        )
         self.target: Candidate | None = None
         self.target_latent: torch.Tensor | None = None
         self.latest_episode: np.ndarray | None = None
