@@ -35,18 +35,29 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
     config = json.loads((run_dir / "config.json").read_text())
     every, last_step = int(config["eval_every"]), int(config["steps"])
     learning_from = int(config["seed_steps"]) + int(config["pretrain_steps"])
+    rows = read_metrics(run_dir)
     curve = [
         [int(r["step"]), float(r["eval/success"])]
-        for r in read_metrics(run_dir)
+        for r in rows
         if "eval/success" in r and (r["step"] % every == 0 or r["step"] == last_step)
     ]
     after = [(step, success) for step, success in curve if step > learning_from]
     first = next((i for i, (_, success) in enumerate(after) if success >= threshold), None)
     since = [] if first is None else [success for _, success in after[first:]]
+    first_step = None if first is None else after[first][0]
+    # Wall time to a step: the logged intervals' lengths over their measured speeds.
+    wall, previous, wall_at, queries_at = 0.0, 0, None, None
+    for r in rows:
+        wall += (r["step"] - previous) / max(float(r.get("time/steps_per_s", 0.0)), 1e-9)
+        previous = r["step"]
+        if r["step"] == first_step:
+            wall_at, queries_at = wall, r.get("vlm/queries")
     return {
         "pretrain_steps": int(config["pretrain_steps"]),
         "eval_curve": curve,
-        "first_step_after_pretraining_ge_threshold": None if first is None else after[first][0],
+        "first_step_after_pretraining_ge_threshold": first_step,
+        "queries_at_first": queries_at,
+        "wall_s_at_first": wall_at,
         "evals_since_first": len(since),
         "evals_since_first_ge_threshold": sum(s >= threshold for s in since),
     }
