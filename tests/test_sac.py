@@ -145,6 +145,30 @@ def test_replay_state_round_trip_with_memmapped_frames(tmp_path):
     assert replay.bytes_per_transition() < 200  # frames are not in RAM
 
 
+def test_resumed_replay_with_a_larger_ring_keeps_its_frames_and_a_wrapped_one_refuses(
+    tmp_path,
+):
+    def filled(capacity: int, count: int) -> ReplayBuffer:
+        replay = ReplayBuffer(capacity, OBS, ACT, frame_shape=(4, 4, 3), frame_path=path)
+        for i in range(count):
+            frame = np.full((4, 4, 3), i + 1, dtype=np.uint8)
+            replay.add(np.full(OBS, i), np.zeros(ACT), 0.0, np.zeros(OBS), False, frame=frame)
+        return replay
+
+    path = tmp_path / "frames.u8"
+    state = filled(8, 6).state_dict()
+    # A run resumed with more steps: the ring grows, the stored frames stay where they were.
+    larger = ReplayBuffer(16, OBS, ACT, frame_shape=(4, 4, 3), frame_path=path)
+    larger.load_state_dict(state)
+    assert path.stat().st_size == 16 * 48
+    assert [int(larger.frames[i].max()) for i in range(6)] == [1, 2, 3, 4, 5, 6]
+    assert np.array_equal(larger.obs[:6, 0], np.arange(6))
+
+    wrapped = filled(16, 20).state_dict()  # 20 added to a ring of 16: the order is the ring's
+    with pytest.raises(ValueError, match="--replay-capacity 16"):
+        ReplayBuffer(32, OBS, ACT, frame_shape=(4, 4, 3), frame_path=path).load_state_dict(wrapped)
+
+
 def test_knn_distance_matches_bruteforce():
     g = torch.Generator().manual_seed(0)
     points, reference = torch.randn(6, 3, generator=g), torch.randn(50, 3, generator=g)

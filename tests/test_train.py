@@ -169,3 +169,24 @@ def test_eval_writes_a_video(tmp_path):
     out = json.loads(result.stdout.strip().splitlines()[-1])
     assert 0.0 <= out["success"] <= 1.0 and len(out["successes"]) == 2
     assert (tmp_path / "eval.gif").stat().st_size > 1000
+
+
+def test_rerun_with_more_steps_keeps_the_stored_frames(tmp_path):
+    """The replay's ring is sized by the steps asked for; a longer rerun grows it and keeps
+    every stored frame (the relabel re-encodes them all)."""
+    import numpy as np
+
+    def train(steps: int) -> dict:
+        argv = ["--env", "cartpole", *DEBUG, "--steps", str(steps), "--run-dir", str(tmp_path)]
+        cfg = train_config_from_argv(argv)
+        return run_training(cfg, prepare(cfg))
+
+    train(200)
+    frames_path = tmp_path / "frames.u8"
+    before = np.fromfile(frames_path, dtype=np.uint8).reshape(-1, 32, 32, 3)
+    assert len(before) == 200 and all(before[i].any() for i in range(200))
+    assert train(400)["steps"] == 400
+    after = np.fromfile(frames_path, dtype=np.uint8).reshape(-1, 32, 32, 3)
+    assert len(after) == 400
+    assert np.array_equal(after[:200], before)
+    assert all(after[i].any() for i in range(400))

@@ -12,6 +12,7 @@ what fits in RAM and the rest stays on disk (200k frames of 256 px are 39 GB).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any, Literal
 
@@ -33,9 +34,14 @@ class FrameStore:
             self.frames: np.ndarray = np.zeros(shape, dtype=np.uint8)
         else:
             path.parent.mkdir(parents=True, exist_ok=True)
-            mode: Literal["r+", "w+"] = (
-                "r+" if path.exists() and path.stat().st_size == np.prod(shape) else "w+"
-            )
+            size = int(np.prod(shape))
+            mode: Literal["r+", "w+"] = "w+"
+            if path.exists():
+                # The frames of a run being resumed: never start the file over. A resumed
+                # run with more steps has a larger ring; grow the file (zeros at the end).
+                if path.stat().st_size < size:
+                    os.truncate(path, size)
+                mode = "r+"
             self.frames = np.memmap(str(path), dtype=np.uint8, mode=mode, shape=shape)
 
     def __setitem__(self, index: int, frame: np.ndarray) -> None:
@@ -208,7 +214,7 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict[str, object]:
         n = len(self)
-        state: dict[str, object] = {"total_added": self.total_added}
+        state: dict[str, object] = {"total_added": self.total_added, "capacity": self.capacity}
         for name in self._SAVED:
             array = getattr(self, name)
             state[name] = None if array is None else array[:n].copy()
@@ -216,7 +222,18 @@ class ReplayBuffer:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        self.total_added = int(state["total_added"])
+        """A buffer of another capacity can take the state while the stored ring has not
+        wrapped (its rows are then in the order they were added); a wrapped ring only
+        goes back into one of its own capacity."""
+        total, saved = int(state["total_added"]), len(state["obs"])
+        stored_capacity = int(state.get("capacity", saved))
+        wrapped = total > saved
+        if (wrapped and stored_capacity != self.capacity) or saved > self.capacity:
+            raise ValueError(
+                f"the checkpoint's replay holds {saved:,} transitions in a ring of "
+                f"{stored_capacity:,}; resume it with --replay-capacity {stored_capacity}"
+            )
+        self.total_added = total
         n = len(self)
         for name in self._SAVED:
             array = getattr(self, name)
