@@ -13,9 +13,10 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 from goalladder.cli import train_config_from_argv
+from goalladder.config import Method
 from goalladder.report.plots import plot_learning_curves, plot_runs_grid, read_metrics
 from goalladder.runner import prepare, run_training
 
@@ -143,7 +144,7 @@ def main() -> None:
         if run_dir not in run_dirs[r["method"]]:
             run_dirs[r["method"]].append(run_dir)
     # Together: the untagged methods and this invocation's; each label apart: all of them.
-    ran_labels = {r["method"] for r in results if r["method"] in args.methods} | {
+    ran_labels = {r["method"] for r in results if r["method"] in get_args(Method)} | {
         label for label, _ in ran
     }
     plot_learning_curves(
