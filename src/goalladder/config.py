@@ -185,8 +185,7 @@ def preset_config(
         cfg.goalladder.vae_update_every = 8
         cfg.steps = {"cartpole": 30_000, "mountaincar": 100_000}.get(env_name, 300_000)
         if not gym:
-            # PEBBLE's state-entropy pre-training, as the paper runs Metaworld: its varied
-            # frames train the VAE on the arm and the task's object moving apart, and on
+            # PEBBLE's state-entropy pre-training, as the paper runs Metaworld: on
             # drawer-close it was the one change that made a learned success hold for
             # several evaluations (benchmarks/README.md).
             cfg.pretrain_steps = 9000
