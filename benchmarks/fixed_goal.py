@@ -38,6 +38,7 @@ from goalladder.method.vae import ConvVAE, VAETrainer, encode_mean
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runner import space_dim
+from goalladder.trainer import evaluate, render_frame
 
 RESULTS = Path(__file__).parent / "results"
 HAND_SCALE_M = 0.1
@@ -52,7 +53,7 @@ def goal_state(env_name: str, frame_size: int, goal_step: int) -> tuple[np.ndarr
         obs, _, _, _, info = env.step(expert(obs))
     if not info["success"]:
         raise SystemExit(f"the expert has not succeeded after {goal_step} steps: raise it")
-    frame = env.render()
+    frame = render_frame(env)
     env.close()
     return obs[:3].copy(), frame
 
@@ -117,7 +118,7 @@ def main() -> None:
         else:
             action = agent.act(torch.as_tensor(obs)[None], sample=True)[0].numpy()
         next_obs, _, terminated, truncated, _ = env.step(action)
-        frame = env.render() if args.reward == "latent" else None
+        frame = render_frame(env) if args.reward == "latent" else None
         if step > args.seed_steps:
             agent.update(replay.sample(cfg.sac.batch_size))
         replay.add(obs, action, reward_of(next_obs, frame), next_obs, False)
@@ -126,20 +127,18 @@ def main() -> None:
             episode += 1
             obs, _ = env.reset(seed=args.seed + episode)
         if step % args.eval_every == 0:
-            successes, hand_errors = [], []
-            for e in range(args.eval_episodes):
-                o, _ = eval_env.reset(seed=1_000_000 + step + e)
-                done, hits = False, []
-                while not done:
-                    a = agent.act(torch.as_tensor(o)[None], sample=False)[0].numpy()
-                    o, _, term, trunc, info = eval_env.step(a)
-                    hits.append(float(info["success"]))
-                    done = term or trunc
-                successes.append(max(hits))
-                hand_errors.append(float(np.linalg.norm(o[:3] - goal_hand)))
+            evaluation = evaluate(
+                agent,
+                eval_env,
+                args.eval_episodes,
+                seed=1_000_000 + step,
+                success_rule="max",
+                device=torch.device("cpu"),
+            )
+            hand_errors = [np.linalg.norm(o[:3] - goal_hand) for o in evaluation.final_observations]
             row = {
                 "step": step,
-                "eval_success": float(np.mean(successes)),
+                "eval_success": evaluation.success,
                 "final_hand_to_goal_m": float(np.mean(hand_errors)),
                 "replay_reward_mean": float(replay.reward[:step].mean()),
                 "steps_per_s": step / (time.perf_counter() - rl_start),

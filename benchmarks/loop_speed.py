@@ -151,6 +151,7 @@ def relabel_at_scale(frame_size: int, frames: int) -> dict[str, float]:
         source.goals.seed_with([block[0]], [0.0], step=0)
         source.target = source.goals.top
         source.target_latent = encode_mean(source.encoder, block[:1])[0]
+        assert replay.frames is not None
         in_memory = np.array(replay.frames[: min(frames, 2048)])
         start = time.perf_counter()
         encode_mean(source.encoder, in_memory, batch_size=cfg.relabel_batch_size)

@@ -33,6 +33,7 @@ from goalladder.config import suite_of
 from goalladder.envs import expert_policy, make_env
 from goalladder.method.latent_reward import LatentReward, latent_distances
 from goalladder.method.vae import ConvVAE, VAETrainer, encode_mean
+from goalladder.trainer import render_frame
 
 RESULTS = Path(__file__).parent / "results"
 # Steps the expert acts before uniform random actions take over, one per episode in turn:
@@ -60,7 +61,7 @@ def collect(
             obs, _, terminated, truncated, info = env.step(
                 np.clip(action, -1, 1).astype(np.float32)
             )
-            frames.append(env.render())
+            frames.append(render_frame(env))
             progress.append(info["progress"])
             success.append(info["success"])
             hand.append(obs[:3].copy())  # Metaworld observations start with the hand

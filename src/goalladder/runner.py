@@ -230,21 +230,20 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict[str, Any
         clear_run(run_dir)
     checkpoint = load_checkpoint(run_dir)
     trainer = build_trainer(cfg, run_dir)
-    if checkpoint is not None:
-        try:
-            trainer.load_state_dict(checkpoint)
-        except ValueError as error:  # e.g. a replay capacity the stored ring cannot take
-            trainer.env.close()
-            trainer.eval_env.close()
-            trainer.reward.close()
-            raise ConfigError(f"cannot resume {run_dir}: {error}") from None
-    write_run_metadata(run_dir, cfg)
-    logger = MetricsLogger(run_dir, resume_step=trainer.step)
     try:
-        summary = trainer.train(logger)
-        trainer.write_summary()
+        if checkpoint is not None:
+            try:
+                trainer.load_state_dict(checkpoint)
+            except ValueError as error:  # e.g. a replay capacity the stored ring cannot take
+                raise ConfigError(f"cannot resume {run_dir}: {error}") from None
+        write_run_metadata(run_dir, cfg)
+        logger = MetricsLogger(run_dir, resume_step=trainer.step)
+        try:
+            summary = trainer.train(logger)
+            trainer.write_summary()
+        finally:
+            logger.close()
     finally:
-        logger.close()
         trainer.reward.close()
         trainer.env.close()
         trainer.eval_env.close()

@@ -38,6 +38,7 @@ class EvalResult:
     episode_return: float
     successes: list[float] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
+    final_observations: list[np.ndarray] = field(default_factory=list)
 
 
 def evaluate(
@@ -53,6 +54,7 @@ def evaluate(
     """Deterministic-policy episodes with the environment's own reward and ending; an
     episode's success is scored by ``success_rule`` ("max" over its steps, or "last")."""
     successes, returns, frames = [], [], []  # type: list[float], list[float], list[np.ndarray]
+    finals: list[np.ndarray] = []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
         done, total, hits = False, 0.0, []
@@ -69,7 +71,8 @@ def evaluate(
                 frames.append(render_frame(env))
         successes.append(max(hits) if success_rule == "max" else hits[-1])
         returns.append(total)
-    return EvalResult(float(np.mean(successes)), float(np.mean(returns)), successes, frames)
+        finals.append(np.asarray(obs))
+    return EvalResult(float(np.mean(successes)), float(np.mean(returns)), successes, frames, finals)
 
 
 def render_frame(env: gym.Env) -> np.ndarray:
