@@ -12,7 +12,7 @@ from goalladder.envs import make_env
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.factory import build_judge_pool
 from goalladder.judges.simulated import TeacherConfig
-from goalladder.method.goalladder import GoalLadderReward
+from goalladder.method.goalladder import GoalLadderReward, rank_correlation
 from goalladder.method.latent_reward import latent_distances
 from goalladder.method.vae import encode_mean
 from goalladder.rl.replay import ReplayBuffer
@@ -141,6 +141,47 @@ def test_a_new_transition_gets_the_relabel_reward_of_its_frame(rows, normalisati
     tolerance = 1e-3 if normalisation == "min-max" else 2.0 / 40 + 1e-3
     assert new_reward == pytest.approx(float(replay.reward[5, 0]), abs=tolerance)
     np.testing.assert_allclose(latent, replay.latents[5], atol=1e-5)
+
+
+def test_rank_correlation_by_hand():
+    a = torch.tensor([0.1, 0.5, 0.2, 0.9])
+    assert rank_correlation(a, a * 10 + 3) == pytest.approx(1.0)
+    assert rank_correlation(a, -a) == pytest.approx(-1.0)
+    # ranks (0, 2, 1, 3) against (0, 1, 2, 3): 1 - 6 * 2 / (4 * 15) = 0.8
+    assert rank_correlation(a, torch.arange(4.0)) == pytest.approx(0.8)
+    assert np.isnan(rank_correlation(torch.zeros(4), a))
+
+
+def test_a_frozen_encoder_stops_the_vae_and_keeps_the_frames_order(rows):
+    source = make_source(encoder_frozen_after=30)  # target updates every 30 steps
+    replay = filled_replay(source, rows[:60], capacity=60)
+    source.on_episode_end(replay, np.arange(60))
+    for step in range(1, 31):
+        source.after_step(step, replay)  # trains the VAE, then refreshes the encoder at 30
+    trained = source.vae.steps
+    assert trained > 0
+    frozen = {k: v.clone() for k, v in source.encoder.state_dict().items()}
+    for step in range(31, 61):
+        source.after_step(step, replay)  # the target update at 60 keeps the encoder
+    assert source.vae.steps == trained
+    for name, value in source.encoder.state_dict().items():
+        assert torch.equal(value, frozen[name]), name
+    metrics = source.metrics()
+    assert metrics["reward/encoder_rank_corr"] > 0.99  # the stored latents are its own
+    assert "goals/target_changed" in metrics and "reward/rank_corr_previous" in metrics
+
+
+def test_a_refreshed_encoder_reports_how_it_reorders_the_frames(rows):
+    torch.manual_seed(0)  # the VAE's initial weights (0.64-0.96 over seeds 0-5)
+    source = make_source()
+    replay = filled_replay(source, rows[:60], capacity=60)
+    source.on_episode_end(replay, np.arange(60))
+    source.update_target(step=30, replay=replay)
+    for _ in range(30):
+        source.vae.train_step(replay.frames[np.arange(0, 60, 2)])
+    source.update_target(step=60, replay=replay)
+    corr = source.metrics()["reward/encoder_rank_corr"]
+    assert -1.0 <= corr < 0.99  # a VAE trained 30 steps orders the frames otherwise
 
 
 def test_feedback_rounds_climb_with_an_oracle_teacher(rows):

@@ -33,6 +33,10 @@ def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
         (["train", "--env", "cartpole", "--method", "telepathy"], "unknown method"),
         (["train", "--env", "cartpole", "--sac.batch-size", "-1"], "batch-size"),
         (["train", "--env", "cartpole", "--env.frame-size", "48"], "power of two"),
+        (
+            ["train", "--env", "cartpole", "--goalladder.encoder-frozen-after", "0"],
+            "encoder-frozen-after must be positive",
+        ),
         (["train", "--env", "cartpole", "--no-such-flag", "1"], "Unrecognized"),
         (["train", "--env", "cartpole", "--run-dir", "/proc/forbidden/run"], "not writable"),
         (["frobnicate"], "unknown command"),

@@ -66,6 +66,10 @@ class GoalLadderConfig:
     target_switch_margin: float = 0.0
     """Keep the current target unless the new top outrates it by this much (paper: 0, the
     top always becomes the target). Near-equal goals then stop swapping the target."""
+    encoder_frozen_after: int | None = None
+    """Env steps after which the reward encoder is no longer refreshed (and the VAE no longer
+    trains); None: refreshed at every target update (paper). A fixed encoder keeps the order
+    of the frames by closeness to a target from changing under the agent."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

@@ -91,6 +91,8 @@ def validate(cfg: TrainConfig) -> None:
             "goalladder.vae-update-every": g.vae_update_every,
             "goalladder.frame-capacity": g.frame_capacity,
         }
+        if g.encoder_frozen_after is not None:
+            positive["goalladder.encoder-frozen-after"] = g.encoder_frozen_after
     for name, value in positive.items():
         if value <= 0:
             raise ConfigError(f"--{name} must be positive, got {value}")

@@ -35,6 +35,16 @@ from goalladder.rl.replay import ReplayBuffer
 DISCOVERY, RANKING = "discovery", "ranking"
 
 
+def rank_correlation(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Spearman's correlation of two equally long vectors (ties broken by position); NaN if
+    either is constant."""
+    if len(a) < 2 or bool(a.min() == a.max()) or bool(b.min() == b.max()):
+        return float("nan")
+    ranks = [x.flatten().argsort().argsort().double() for x in (a.cpu(), b.cpu())]
+    ra, rb = (r - r.mean() for r in ranks)
+    return float((ra * rb).sum() / (ra.norm() * rb.norm()).clamp_min(1e-12))
+
+
 class GoalLadderReward:
     needs_frames = True
     learned = True
@@ -122,7 +132,8 @@ class GoalLadderReward:
                 file=sys.stderr,
             )
 
-        if step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
+        vae_in_use = self._refreshes_encoder(step)
+        if vae_in_use and step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
             start = time.perf_counter()
             picks = np.sort(self.rng.integers(0, len(replay), cfg.vae_batch_size))
             self._last_vae = self.vae.train_step(replay.frames[picks])  # type: ignore[index]
@@ -168,13 +179,25 @@ class GoalLadderReward:
                 # A no-op for a candidate pruned while its comparison was in flight.
                 self.goals.apply_ranking(uids[0], uids[1], answer.verdict, step=step)
 
+    def _refreshes_encoder(self, step: int) -> bool:
+        frozen_after = self.cfg.encoder_frozen_after
+        return frozen_after is None or step <= frozen_after
+
     def update_target(self, step: int, replay: ReplayBuffer) -> None:
         """Prune, refresh the reward encoder, take the top goal as target, relabel everything."""
         self.goals.prune(step=step)
-        self.encoder = self.vae.make_frozen_copy()
+        previous_target = self.target
         self.target = self._next_target()
+        previous_encoder = self.encoder
+        if self._refreshes_encoder(step):
+            self.encoder = self.vae.make_frozen_copy()
         self.target_latent = encode_mean(self.encoder, self.target.frame[None])[0]
-        self.relabel(replay)
+        # The stored latents are the previous encoder's: the target seen through it says how
+        # much the refresh alone reorders the frames by closeness.
+        self.relabel(replay, encode_mean(previous_encoder, self.target.frame[None])[0])
+        self._last_relabel["goals/target_changed"] = float(
+            previous_target is not None and previous_target.uid != self.target.uid
+        )
         if self.picture_dir is not None:
             save_goal_buffer_picture(self.goals.ranked(), self.picture_dir, step, self.target.uid)
             save_rating_plot(self.goals.history(), self.picture_dir / "ratings.png")
@@ -188,12 +211,28 @@ class GoalLadderReward:
         return top
 
     @torch.inference_mode()
-    def relabel(self, replay: ReplayBuffer) -> None:
-        """Re-encode every stored frame and rewrite every reward, wrapped buffer included."""
+    def relabel(
+        self, replay: ReplayBuffer, previous_target_latent: torch.Tensor | None = None
+    ) -> None:
+        """Re-encode every stored frame and rewrite every reward, wrapped buffer included.
+
+        With ``previous_target_latent`` (the target under the encoder that made the stored
+        latents), the relabel also measures how much the new encoder reorders the frames by
+        closeness to the target (``reward/encoder_rank_corr``, 1 = same order).
+        """
         assert replay.frames is not None and replay.latents is not None
         assert self.target_latent is not None
         n = len(replay)
         start = time.perf_counter()
+        previous_rewards = torch.from_numpy(replay.reward[:n, 0].copy())
+        previous_distances = (
+            None
+            if previous_target_latent is None
+            else latent_distances(
+                torch.from_numpy(replay.latents[:n].copy()).to(self.device),
+                previous_target_latent,
+            )
+        )
         chunk = self.cfg.relabel_batch_size
         distances = torch.empty(n, device=self.device)
         for lo in range(0, n, chunk):
@@ -214,12 +253,19 @@ class GoalLadderReward:
             else float("nan")
         )
         self._last_relabel = {
+            "reward/rank_corr_previous": rank_correlation(
+                previous_rewards, torch.from_numpy(rewards)
+            ),
             "reward/mean": float(rewards.mean()),
             "reward/max": float(rewards.max()),
             "reward/progress_corr": corr,
             "reward/relabel_s": elapsed,
             "reward/relabel_frames_per_s": n / max(elapsed, 1e-9),
         }
+        if previous_distances is not None:
+            self._last_relabel["reward/encoder_rank_corr"] = rank_correlation(
+                previous_distances, distances
+            )
 
     # -- reporting and checkpoints ------------------------------------------------------------
     def metrics(self) -> dict[str, float]:
