@@ -40,8 +40,12 @@ def rank_correlation(a: torch.Tensor, b: torch.Tensor) -> float:
     either is constant."""
     if len(a) < 2 or bool(a.min() == a.max()) or bool(b.min() == b.max()):
         return float("nan")
-    ranks = [x.flatten().argsort().argsort().double() for x in (a.cpu(), b.cpu())]
-    ra, rb = (r - r.mean() for r in ranks)
+    ranks = []
+    for x in (a.flatten().cpu(), b.flatten().cpu()):
+        rank = torch.empty(len(x), dtype=torch.float64)
+        rank[x.argsort()] = torch.arange(len(x), dtype=torch.float64)
+        ranks.append(rank - rank.mean())
+    ra, rb = ranks
     return float((ra * rb).sum() / (ra.norm() * rb.norm()).clamp_min(1e-12))
 
 
@@ -223,7 +227,6 @@ class GoalLadderReward:
         assert replay.frames is not None and replay.latents is not None
         assert self.target_latent is not None
         n = len(replay)
-        start = time.perf_counter()
         previous_rewards = torch.from_numpy(replay.reward[:n, 0].copy())
         previous_distances = (
             None
@@ -233,6 +236,7 @@ class GoalLadderReward:
                 previous_target_latent,
             )
         )
+        start = time.perf_counter()  # the diagnostics are left out of the relabel's time
         chunk = self.cfg.relabel_batch_size
         distances = torch.empty(n, device=self.device)
         for lo in range(0, n, chunk):
