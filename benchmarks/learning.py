@@ -11,6 +11,7 @@ Extra arguments after ``--`` go to every run's configuration (``-- --sac.batch-s
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 from pathlib import Path
 from typing import Any, get_args
@@ -128,16 +129,22 @@ def main() -> None:
 
     args.out.mkdir(parents=True, exist_ok=True)
     stem = f"learning_{args.env}"
-    # Merge with the results of earlier invocations (other methods or seeds of this task).
-    path = args.out / f"{stem}.json"
-    earlier = json.loads(path.read_text()) if path.exists() else []
+    # Merge with the results of earlier invocations (other methods or seeds of this task),
+    # under a lock: runs of the same task started side by side can end at the same moment.
     ran = {(r["method"], r["seed"]) for r in results}
-    results = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
-    for r in results:  # earlier rows too, from their run directories where they still are
-        run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
-        if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
-            r.update(eval_record(run_dir, args.threshold))
-    (args.out / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
+    with open(args.out / f"{stem}.json", "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        handle.seek(0)
+        text = handle.read()
+        earlier = json.loads(text) if text.strip() else []
+        results = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
+        for r in results:  # earlier rows too, from their run directories where they still are
+            run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
+            if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
+                r.update(eval_record(run_dir, args.threshold))
+        handle.seek(0)
+        handle.truncate()
+        handle.write(json.dumps(results, indent=2) + "\n")
     for r in results:
         run_dirs.setdefault(r["method"], [])
         run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
