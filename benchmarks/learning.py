@@ -18,7 +18,13 @@ from typing import Any, get_args
 
 from goalladder.cli import train_config_from_argv
 from goalladder.config import Method
-from goalladder.report.plots import plot_learning_curves, plot_runs_grid, read_metrics
+from goalladder.report.plots import (
+    RunCurve,
+    plot_learning_curves,
+    plot_runs_grid,
+    read_metrics,
+    run_curve,
+)
 from goalladder.runner import prepare, run_training
 
 
@@ -56,6 +62,7 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
             wall_at, queries_at = wall, r.get("vlm/queries")
     return {
         "pretrain_steps": int(config["pretrain_steps"]),
+        "learning_from": learning_from,
         "eval_curve": curve,
         "first_step_after_pretraining_ge_threshold": first_step,
         "queries_at_first": queries_at,
@@ -83,7 +90,6 @@ def main() -> None:
     extra = [a for a in extra if a != "--"]
 
     results = []
-    run_dirs: dict[str, list[Path]] = {}
     for method in args.methods:
         label = f"{method}-{args.tag}" if args.tag else method
         for seed in args.seeds:
@@ -124,7 +130,6 @@ def main() -> None:
                     **eval_record(run_dir, args.threshold),
                 }
             )
-            run_dirs.setdefault(label, []).append(run_dir)
             print(json.dumps(results[-1]), flush=True)
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -145,22 +150,31 @@ def main() -> None:
         handle.seek(0)
         handle.truncate()
         handle.write(json.dumps(results, indent=2) + "\n")
+    # A run's curves from its directory; where that is gone, its evaluations from the row.
+    keys = ("eval/success", "eval/return")
+    curves: dict[str, list[RunCurve]] = {}
     for r in results:
-        run_dirs.setdefault(r["method"], [])
         run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
-        if run_dir not in run_dirs[r["method"]]:
-            run_dirs[r["method"]].append(run_dir)
+        curves.setdefault(r["method"], []).append(
+            run_curve(run_dir, keys)
+            if (run_dir / "metrics.jsonl").exists()
+            else RunCurve(
+                f"seed{r['seed']}",
+                {"eval/success": [(int(s), float(v)) for s, v in r.get("eval_curve", [])]},
+                r.get("learning_from"),
+            )
+        )
     # Together: the untagged methods and this invocation's; each label apart: all of them.
     ran_labels = {r["method"] for r in results if r["method"] in get_args(Method)} | {
         label for label, _ in ran
     }
     plot_learning_curves(
-        {label: dirs for label, dirs in run_dirs.items() if label in ran_labels},
+        {label: c for label, c in curves.items() if label in ran_labels},
         args.out / f"{stem}.png",
-        keys=("eval/success", "eval/return"),
+        keys=keys,
         title=f"{args.env} ({args.preset})",
     )
-    plot_runs_grid(run_dirs, args.out / f"{stem}_runs.png", title=f"{args.env}: every run")
+    plot_runs_grid(curves, args.out / f"{stem}_runs.png", title=f"{args.env}: every run")
     header = (
         f"{'method':<12} {'seed':>4} {'final':>6} {'best':>6} {'first>=thr':>10} "
         f"{'steps':>8} {'wall s':>8} {'steps/s':>8} {'queries':>8} {'held':>6}"

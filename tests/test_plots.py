@@ -7,16 +7,28 @@ from pathlib import Path
 
 from PIL import Image
 
-from goalladder.report.plots import plot_learning_curves, plot_runs_grid
+from goalladder.report.plots import (
+    RunCurve,
+    plot_learning_curves,
+    plot_runs_grid,
+    run_curve,
+    value_at,
+)
 
 
-def _fake_run(folder: Path, successes: list[float], pretrain_steps: int) -> Path:
+def _fake_run(folder: Path, successes: list[float], pretrain_steps: int) -> RunCurve:
     folder.mkdir(parents=True)
     rows = [{"step": 1000 * (i + 1), "eval/success": s} for i, s in enumerate(successes)]
     (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     config = {"seed_steps": 1000, "pretrain_steps": pretrain_steps}
     (folder / "config.json").write_text(json.dumps(config))
-    return folder
+    return run_curve(folder, ("eval/success",))
+
+
+def test_run_curve_reads_the_metrics_and_where_learning_starts(tmp_path: Path) -> None:
+    curve = _fake_run(tmp_path / "seed3", [0, 1], 2000)
+    assert curve.name == "seed3" and curve.learning_from == 3000
+    assert curve.series["eval/success"] == [(1000, 0), (2000, 1)]
 
 
 def test_grid_has_a_panel_per_label_and_curves_write_pngs(tmp_path: Path) -> None:
@@ -39,3 +51,20 @@ def test_grid_has_a_panel_per_label_and_curves_write_pngs(tmp_path: Path) -> Non
     curves = tmp_path / "curves.png"
     plot_learning_curves(runs, curves, keys=("eval/success",))
     assert curves.stat().st_size > 0
+
+
+def test_a_curve_kept_only_in_the_results_is_drawn(tmp_path: Path) -> None:
+    # learning.py draws a run whose directory is gone from the evaluations in its result row.
+    kept = RunCurve("seed0", {"eval/success": [(1000, 0.0), (2000, 1.0), (3000, 1.0)]}, 1000)
+    empty = RunCurve("seed0", {"eval/success": []}, 1000)
+    drawn, blank = tmp_path / "drawn.png", tmp_path / "blank.png"
+    plot_runs_grid({"goalladder": [kept]}, drawn)
+    plot_runs_grid({"goalladder": [empty]}, blank)
+    with Image.open(drawn) as a, Image.open(blank) as b:
+        assert a.size == b.size and a.tobytes() != b.tobytes()
+
+
+def test_value_at_holds_the_last_value():
+    points = [(1000, 0.0), (5000, 1.0)]
+    assert value_at(points, 1000) == 0.0 and value_at(points, 4999) == 0.0
+    assert value_at(points, 5000) == 1.0 and value_at(points, 9000) == 1.0

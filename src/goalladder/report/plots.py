@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import bisect
 import json
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,8 +71,36 @@ def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+@dataclass
+class RunCurve:
+    """What the plots draw of one run: (step, value) points per metric, and the step from
+    which the reward is used (after seed and pre-training steps; None: not known)."""
+
+    name: str
+    series: dict[str, list[tuple[int, float]]]
+    learning_from: int | None = None
+
+
+def run_curve(run_dir: Path, keys: Sequence[str]) -> RunCurve:
+    """The curve of a run directory's metrics.jsonl (named after the directory)."""
+    rows = read_metrics(run_dir)
+    series = {key: [(r["step"], r[key]) for r in rows if r.get(key) is not None] for key in keys}
+    config = run_dir / "config.json"
+    learning_from = None
+    if config.exists():
+        cfg = json.loads(config.read_text())
+        learning_from = int(cfg.get("seed_steps", 0)) + int(cfg.get("pretrain_steps", 0))
+    return RunCurve(run_dir.name, series, learning_from)
+
+
+def value_at(points: Sequence[tuple[int, float]], step: int) -> float:
+    """The value of the last of the sorted (step, value) points at or before ``step``."""
+    index = bisect.bisect_right([t for t, _ in points], step) - 1
+    return points[max(index, 0)][1]
+
+
 def plot_learning_curves(
-    runs: dict[str, Sequence[Path]],
+    runs: Mapping[str, Sequence[RunCurve]],
     path: Path,
     keys: Sequence[str] = ("eval/success",),
     title: str = "",
@@ -78,18 +108,20 @@ def plot_learning_curves(
     """Mean (and min-max band over seeds) of each key against env steps, one line per label."""
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
-        for label, run_dirs in runs.items():
-            series = []
-            for run_dir in run_dirs:
-                rows = [r for r in read_metrics(run_dir) if r.get(key) is not None]
-                series.append({r["step"]: r[key] for r in rows})
-            steps = sorted(set().union(*series)) if series else []
+        for label, curves in runs.items():
+            series = [sorted(curve.series.get(key, [])) for curve in curves]
+            series = [s for s in series if s]
+            steps = sorted({t for s in series for t, _ in s})
             if not steps:
                 continue
-            values = [[s[t] for s in series if t in s] for t in steps]
+            # A run logged more often than another is read at the others' steps by its last
+            # value so far (evaluations hold until the next one).
+            values = [[value_at(s, t) for s in series if s[0][0] <= t] for t in steps]
             mean = [sum(v) / len(v) for v in values]
-            ax.plot(steps, mean, label=label)
-            if len(run_dirs) > 1:
+            ax.plot(
+                steps, mean, label=f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})"
+            )
+            if len(series) > 1:
                 ax.fill_between(
                     steps, [min(v) for v in values], [max(v) for v in values], alpha=0.2
                 )
@@ -106,11 +138,11 @@ def plot_learning_curves(
 
 
 def plot_runs_grid(
-    runs: Mapping[str, Sequence[Path]], path: Path, key: str = "eval/success", title: str = ""
+    runs: Mapping[str, Sequence[RunCurve]], path: Path, key: str = "eval/success", title: str = ""
 ) -> None:
     """One panel per label, one line per seed: many variants of a method stay readable. A
     dashed line marks where the reward starts to be used (after seed and pre-training steps)."""
-    labels = [label for label, run_dirs in runs.items() if run_dirs]
+    labels = [label for label, curves in runs.items() if curves]
     columns = min(4, max(len(labels), 1))
     rows = (len(labels) + columns - 1) // columns or 1
     fig, axes = plt.subplots(
@@ -119,16 +151,13 @@ def plot_runs_grid(
     for ax in axes.flat[len(labels) :]:
         ax.axis("off")
     for ax, label in zip(axes.flat, labels, strict=False):
-        for run_dir in runs[label]:
-            points = [(r["step"], r[key]) for r in read_metrics(run_dir) if r.get(key) is not None]
+        for curve in runs[label]:
+            points = curve.series.get(key, [])
             if points:
                 steps, values = zip(*points, strict=True)
-                ax.plot(steps, values, lw=1.2, drawstyle="steps-post", label=run_dir.name)
-            config = run_dir / "config.json"
-            if config.exists():
-                cfg = json.loads(config.read_text())
-                start = int(cfg.get("seed_steps", 0)) + int(cfg.get("pretrain_steps", 0))
-                ax.axvline(start, color="grey", ls="--", lw=0.8)
+                ax.plot(steps, values, lw=1.2, drawstyle="steps-post", label=curve.name)
+            if curve.learning_from is not None:
+                ax.axvline(curve.learning_from, color="grey", ls="--", lw=0.8)
         ax.set_title(label, fontsize=8)
         ax.grid(alpha=0.3)
         if len(runs[label]) > 1:
