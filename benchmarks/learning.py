@@ -20,6 +20,7 @@ from goalladder.cli import train_config_from_argv
 from goalladder.config import Method
 from goalladder.report.plots import (
     RunCurve,
+    learning_start,
     plot_learning_curves,
     plot_runs_grid,
     read_metrics,
@@ -42,7 +43,7 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
     says how many did (a success reached once and lost is not one that holds)."""
     config = json.loads((run_dir / "config.json").read_text())
     every, last_step = int(config["eval_every"]), int(config["steps"])
-    learning_from = int(config["seed_steps"]) + int(config["pretrain_steps"])
+    learning_from = learning_start(config)
     rows = read_metrics(run_dir)
     curve = [
         [int(r["step"]), float(r["eval/success"])]

@@ -136,8 +136,8 @@ class GoalLadderReward:
                 file=sys.stderr,
             )
 
-        vae_in_use = self._refreshes_encoder(step)
-        if vae_in_use and step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
+        trains_vae = self._refreshes_encoder(step)  # a frozen encoder would not use it
+        if trains_vae and step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
             start = time.perf_counter()
             picks = np.sort(self.rng.integers(0, len(replay), cfg.vae_batch_size))
             self._last_vae = self.vae.train_step(replay.frames[picks])  # type: ignore[index]
@@ -192,13 +192,14 @@ class GoalLadderReward:
         self.goals.prune(step=step)
         previous_target = self.target
         self.target = self._next_target()
-        previous_encoder = self.encoder
-        if self._refreshes_encoder(step):
-            self.encoder = self.vae.make_frozen_copy()
-        self.target_latent = encode_mean(self.encoder, self.target.frame[None])[0]
         # The stored latents are the previous encoder's: the target seen through it says how
         # much the refresh alone reorders the frames by closeness.
-        self.relabel(replay, encode_mean(previous_encoder, self.target.frame[None])[0])
+        previous_view = encode_mean(self.encoder, self.target.frame[None])[0]
+        self.target_latent = previous_view
+        if self._refreshes_encoder(step):
+            self.encoder = self.vae.make_frozen_copy()
+            self.target_latent = encode_mean(self.encoder, self.target.frame[None])[0]
+        self.relabel(replay, previous_view)
         self._last_relabel["goals/target_changed"] = float(
             previous_target is not None and previous_target.uid != self.target.uid
         )
@@ -232,7 +233,7 @@ class GoalLadderReward:
             None
             if previous_target_latent is None
             else latent_distances(
-                torch.from_numpy(replay.latents[:n].copy()).to(self.device),
+                torch.from_numpy(replay.latents[:n]).to(self.device),  # read before rewritten
                 previous_target_latent,
             )
         )

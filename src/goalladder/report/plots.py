@@ -81,15 +81,17 @@ class RunCurve:
     learning_from: int | None = None
 
 
+def learning_start(config: Mapping[str, Any]) -> int:
+    """The first step whose update uses the reward: after the seed and pre-training steps."""
+    return int(config.get("seed_steps", 0)) + int(config.get("pretrain_steps", 0))
+
+
 def run_curve(run_dir: Path, keys: Sequence[str]) -> RunCurve:
     """The curve of a run directory's metrics.jsonl (named after the directory)."""
     rows = read_metrics(run_dir)
     series = {key: [(r["step"], r[key]) for r in rows if r.get(key) is not None] for key in keys}
     config = run_dir / "config.json"
-    learning_from = None
-    if config.exists():
-        cfg = json.loads(config.read_text())
-        learning_from = int(cfg.get("seed_steps", 0)) + int(cfg.get("pretrain_steps", 0))
+    learning_from = learning_start(json.loads(config.read_text())) if config.exists() else None
     return RunCurve(run_dir.name, series, learning_from)
 
 
