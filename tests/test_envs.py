@@ -353,6 +353,24 @@ def test_layout_fixed_per_seed_or_drawn_per_episode() -> None:
 
 
 @metaworld_only
+def test_start_noise_moves_the_hand_start_per_episode_and_repeats_with_the_seed() -> None:
+    def hand_starts(env: gym.Env, seeds: list[int]) -> list[np.ndarray]:
+        return [env.reset(seed=s)[0][:3].copy() for s in seeds]
+
+    fixed = hand_starts(make_env("drawer-close", seed=0), [1, 2])
+    assert np.allclose(fixed[0], fixed[1], atol=1e-6)
+    env = make_env("drawer-close", seed=0, start_noise=0.05)
+    starts = hand_starts(env, [1, 2, 3, 1])
+    assert np.allclose(starts[0], starts[3])  # a seeded reset repeats
+    assert min(np.linalg.norm(starts[0] - s) for s in starts[1:3]) > 0.005
+    assert all(np.abs(s - fixed[0]).max() < 0.06 for s in starts)
+    objects = [env.reset(seed=s)[0][4:7] for s in (1, 2)]
+    assert np.allclose(objects[0], objects[1])  # the layout stays the seed's
+    with pytest.raises(ValueError, match="start_noise"):
+        make_env("drawer-close", start_noise=0.5)
+
+
+@metaworld_only
 def test_large_frames_and_full_quality_render() -> None:
     env = make_env("drawer-open", seed=0, frame_size=512, fast_render=False)
     env.reset()

@@ -140,6 +140,7 @@ def cmd_eval(argv: list[str]) -> int:
         frame_size=max(env_cfg["frame_size"], 128),
         camera=env_cfg["camera"],
         randomize_layout=env_cfg["randomize_layout"],
+        start_noise=env_cfg.get("start_noise", 0.0),  # runs from before the option started fixed
         fast_render=env_cfg["fast_render"],
     )
     agent = SAC(space_dim(env.observation_space), space_dim(env.action_space), sac_cfg, device)

@@ -29,6 +29,10 @@ class EnvConfig:
     """Metaworld camera; None: the task's default view with the robot visible."""
     randomize_layout: bool = False
     """Metaworld: new object positions every episode (default: fixed per seed)."""
+    start_noise: float = 0.05
+    """Metaworld: each episode starts with the hand drawn uniformly within this many metres
+    (per axis) of its rest position, so that evaluation episodes differ; 0: Metaworld's
+    fixed start, where a deterministic policy's evaluation episodes are all one episode."""
     fast_render: bool | None = None
     """No shadows, reflections or multisampling; None: on when there is no GPU."""
 

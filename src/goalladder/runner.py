@@ -70,6 +70,9 @@ def validate(cfg: TrainConfig) -> None:
     size = cfg.env.frame_size
     if cfg.uses_frames and (size < 32 or size > 256 or size & (size - 1)):
         raise ConfigError(f"--env.frame-size must be a power of two in [32, 256], got {size}")
+    if not 0.0 <= cfg.env.start_noise <= 0.2:
+        noise = cfg.env.start_noise
+        raise ConfigError(f"--env.start-noise must be in [0, 0.2] metres, got {noise}")
     positive = {
         "steps": cfg.steps,
         "eval-every": cfg.eval_every,
@@ -169,6 +172,7 @@ def make_env_of(cfg: TrainConfig) -> gym.Env:
         frame_size=e.frame_size,
         camera=e.camera,
         randomize_layout=e.randomize_layout,
+        start_noise=e.start_noise,
         fast_render=e.fast_render,
     )
 

@@ -5,6 +5,12 @@ default one of them is chosen from the seed and kept at every reset; with
 `randomize_layout=True` each reset draws one of the 50, as `gym.make("Meta-World/MT1")`
 does.
 
+Start: Metaworld puts the hand at the same rest position at every reset, so with a fixed
+layout every episode of a deterministic policy is the same episode, and an evaluation of
+several reads 0 or 1 from one trajectory. With `start_noise=n` each reset draws the hand's
+start uniformly in a box of half-width n metres around the rest position (from the reset's
+seed, so a seeded reset repeats), which makes evaluation episodes differ.
+
 Frames: our own `mujoco.Renderer` at the frame size, from a named camera. Metaworld's
 `corner` cameras are defined with their up axis pointing below the horizon, so their raw
 pictures are upside down; a picture is turned 180 degrees (a rotation, not a mirror) when
@@ -89,6 +95,7 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         frame_size: int = 64,
         camera: str | None = None,
         randomize_layout: bool = False,
+        start_noise: float = 0.0,
         fast_render: bool | None = None,
     ) -> None:
         env_id = f"{name}-v3"
@@ -102,13 +109,17 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         super().__init__(inner)
         self.frame_size = frame_size
         self.randomize_layout = randomize_layout
+        if not 0.0 <= start_noise <= 0.2:
+            raise ValueError(f"start_noise must be in [0, 0.2] metres, got {start_noise}")
+        self.start_noise = start_noise
+        self._rest_hand = np.array(inner.hand_init_pos, dtype=np.float64)
         self.fast_render = default_fast_render() if fast_render is None else fast_render
         self.camera = camera or DEFAULT_CAMERA
         self._camera_id = mujoco.mj_name2id(inner.model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
         if self._camera_id < 0:
             cameras = [inner.model.camera(i).name for i in range(inner.model.ncam)]
             raise ValueError(f"unknown camera {self.camera!r}; cameras: {', '.join(cameras)}")
-        self._layout_rng = np.random.default_rng(seed)
+        self._reset_rng = np.random.default_rng(seed)
         self._renderer: mujoco.Renderer | None = None
         self._last = Measurement(success=False, progress=float("nan"))
 
@@ -119,11 +130,16 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """`seed` reseeds the draw of layouts (`randomize_layout`); a fixed layout stays."""
+        """`seed` reseeds the draws of layout (`randomize_layout`) and start (`start_noise`)."""
         if seed is not None:
-            self._layout_rng = np.random.default_rng(seed)
+            self._reset_rng = np.random.default_rng(seed)
         if self.randomize_layout:
-            self.sawyer.set_task(self._tasks[int(self._layout_rng.integers(len(self._tasks)))])
+            self.sawyer.set_task(self._tasks[int(self._reset_rng.integers(len(self._tasks)))])
+        if self.start_noise > 0:
+            offset = self._reset_rng.uniform(-self.start_noise, self.start_noise, 3)
+            self.sawyer.hand_init_pos = np.clip(
+                self._rest_hand + offset, self.sawyer.mocap_low, self.sawyer.mocap_high
+            )
         obs, info = self.env.reset()
         # Metaworld reports its distances only from step(); evaluate the start state alike.
         _, start = self.sawyer.evaluate_state(obs, _NO_ACTION)

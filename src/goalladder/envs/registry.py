@@ -121,6 +121,7 @@ def make_env(
     frame_size: int = 64,
     camera: str | None = None,
     randomize_layout: bool = False,
+    start_noise: float = 0.0,
     fast_render: bool | None = None,
 ) -> gym.Env:
     """Build a task as a gymnasium env: float32 state observations, actions in [-1, 1],
@@ -128,8 +129,8 @@ def make_env(
     `"success"` (bool) and `"progress"` (float, higher is closer to done) after every reset
     and step. Episodes are truncated at the task's `max_episode_steps`.
 
-    `camera`, `randomize_layout` and `fast_render` apply to the Metaworld tasks only (see
-    `goalladder.envs.metaworld_tasks`); the classic tasks draw their own frames.
+    `camera`, `randomize_layout`, `start_noise` and `fast_render` apply to the Metaworld tasks
+    only (see `goalladder.envs.metaworld_tasks`); the classic tasks draw their own frames.
     The task's `EnvSpec` is the wrapper attribute `task` (`env.get_wrapper_attr("task")`).
     """
     spec = get_spec(name)
@@ -149,6 +150,7 @@ def make_env(
             frame_size=frame_size,
             camera=camera,
             randomize_layout=randomize_layout,
+            start_noise=start_noise,
             fast_render=fast_render,
         )
     return gym.wrappers.TimeLimit(TaskWrapper(core, spec), spec.max_episode_steps)
