@@ -106,7 +106,7 @@ def relabel_vs_encoder(trainer: Any) -> dict[str, float]:
     start = time.perf_counter()
     encode_mean(source.encoder, in_memory, batch_size=batch)
     raw = n / (time.perf_counter() - start)
-    if source.target_latent is None:
+    if not source.metric.fitted:
         source.update_target(trainer.step, replay)
     start = time.perf_counter()
     source.relabel(replay)
@@ -150,7 +150,7 @@ def relabel_at_scale(frame_size: int, frames: int) -> dict[str, float]:
         )
         source.goals.seed_with([block[0]], [0.0], step=0)
         source.target = source.goals.top
-        source.target_latent = encode_mean(source.encoder, block[:1])[0]
+        source.metric.fit(source.features(block[:1]), None)
         assert replay.frames is not None
         in_memory = np.array(replay.frames[: min(frames, 2048)])
         start = time.perf_counter()

@@ -1,22 +1,27 @@
-"""Does the latent reward follow the task? The VAE and the reward without RL.
+"""Does GoalLadder's reward see the task? The reward model without RL, on the Metaworld tasks.
 
-GoalLadder's reward is the distance, in a VAE's latent space, from a frame to the target
-goal's frame. Whether that distance measures the task's progress, or something else in the
-picture (a robot arm's pose), decides whether the agent can learn. This script collects
-frames of a task from episodes its scripted expert begins and random actions end, trains the
-VAE on them for a given number of steps and batch size, and scores, for goals drawn from
-the successful frames (as the VLM would pick them: the task done, the arm anywhere):
+A fixed set of frames per task (episodes begun by the scripted expert and ended by random
+actions, from fully random to fully expert, so that the object's state and the arm's pose
+vary apart) is collected once and cached under runs/probe. The reward model is built by
+GoalLadder's own reward source from the chosen flags and its VAE trained on the set as a run
+of the preset trains it over ``--env-steps`` (the same batch, learning rate and schedule).
+For targets drawn among the success frames (as the judge would rank them: the task done,
+the arm anywhere; ``--goalladder.target-goals k`` draws k) it scores:
 
-- rank correlation of the reward with the true progress over all frames;
-- precision: the share of successful frames among the 5% of frames nearest the goal;
-- at the goal's arm pose: among frames whose hand is within 5 cm of the goal frame's hand,
-  the chance that a successful frame is nearer the goal than an unsuccessful one (AUC; 0.5
-  is blind to the task, which is how an agent learns to copy the arm's pose instead);
-- the same scores for the plain pixel distance, as a reference.
+- (a) ``progress_corr``: Spearman's correlation of the reward with the task's true progress
+  over the whole set (goal: >= 0.8);
+- (b) ``object_sensitivity``: among frames whose hand is within 5 cm of the target's hand,
+  pairs whose progress differs by more than a tenth of the task's span: the share where
+  the one with the object nearer its goal gets more reward (0.5: blind to the object; goal
+  >= 0.9);
 
-    python benchmarks/reward_probe.py --env drawer-close --frame-sizes 64 128 --vae-steps 4000
+and the same two for the plain pixel distance, as a reference. One row per task, printed as
+a table, merged into benchmarks/results/reward_probe.json under the tag with the resolved
+method config and the commit. Extra arguments after ``--`` are `goalladder train` flags:
 
-Results go to benchmarks/results/reward_probe_<env>.json (merged across runs).
+    python benchmarks/reward_probe.py                                  # the cpu preset
+    python benchmarks/reward_probe.py --tag pixels-k5 -- \
+        --goalladder.reward-encoder pixels --goalladder.target-goals 5
 """
 
 from __future__ import annotations
@@ -25,50 +30,65 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
-from goalladder.config import suite_of
-from goalladder.envs import expert_policy, make_env
-from goalladder.method.latent_reward import LatentReward, latent_distances
-from goalladder.method.vae import ConvVAE, VAETrainer, encode_mean
+from goalladder.cli import train_config_from_argv
+from goalladder.config import TrainConfig
+from goalladder.envs import ENV_SPECS, expert_policy, make_env
+from goalladder.judges.config import JudgeConfig
+from goalladder.judges.factory import build_judge_pool
+from goalladder.method.goal_metric import GoalMetric, PixelFeatures
+from goalladder.method.goalladder import GoalLadderReward
+from goalladder.method.latent_reward import latent_distances
+from goalladder.runs import git_commit, to_jsonable
 from goalladder.trainer import render_frame
 
 RESULTS = Path(__file__).parent / "results"
-# Steps the expert acts before uniform random actions take over, one per episode in turn:
-# the task left undone, half done and done, with the arm wandering afterwards, so that the
-# task's state and the arm's pose vary apart.
+DATA = Path("runs/probe")
+METAWORLD = [name for name, spec in ENV_SPECS.items() if spec.suite == "metaworld"]
+# Steps the expert acts before uniform random actions take over, one per episode in turn.
 EXPERT_STEPS = (0, 0, 20, 40, 60, 80, 120, 200)
+DATA_VERSION = 1  # bump when the collection changes, so stale caches are not reused
 
 
-def collect(
-    env_name: str, frame_size: int, camera: str | None, episodes: int, length: int, seed: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Frames, progress and success of episodes begun by the expert and ended at random."""
-    env = make_env(env_name, seed=seed, frame_size=frame_size, camera=camera)
+def collect(cfg: TrainConfig, episodes: int, length: int, seed: int) -> dict[str, np.ndarray]:
+    """Frames, progress, success, hand positions and episode ids; cached under runs/probe."""
+    e = cfg.env
+    path = DATA / (
+        f"{e.name}-{e.frame_size}px-{e.camera or 'default'}-noise{e.start_noise}"
+        f"-{episodes}x{length}-seed{seed}-v{DATA_VERSION}.npz"
+    )
+    if path.exists():
+        return dict(np.load(path))
+    env = make_env(
+        e.name, seed=seed, frame_size=e.frame_size, camera=e.camera, start_noise=e.start_noise
+    )
     expert = expert_policy(env)
     rng = np.random.default_rng(seed)
-    frames, progress, success, hand = [], [], [], []
+    out: dict[str, list[Any]] = {k: [] for k in ("frames", "progress", "success", "hand", "ep")}
     for episode in range(episodes):
         expert_steps = EXPERT_STEPS[episode % len(EXPERT_STEPS)]
-        obs, info = env.reset(seed=seed + episode)
+        obs, _ = env.reset(seed=seed + episode)
         for step in range(length):
             if step < expert_steps:
-                action = expert(obs) + 0.1 * rng.standard_normal(env.action_space.shape)
+                action = expert(obs) + 0.1 * rng.standard_normal(4)
             else:
-                action = rng.uniform(-1, 1, env.action_space.shape)
-            obs, _, terminated, truncated, info = env.step(
-                np.clip(action, -1, 1).astype(np.float32)
-            )
-            frames.append(render_frame(env))
-            progress.append(info["progress"])
-            success.append(info["success"])
-            hand.append(obs[:3].copy())  # Metaworld observations start with the hand
-            if terminated or truncated:
-                break
+                action = rng.uniform(-1, 1, 4)
+            obs, _, _, _, info = env.step(np.clip(action, -1, 1).astype(np.float32))
+            out["frames"].append(render_frame(env))
+            out["progress"].append(info["progress"])
+            out["success"].append(info["success"])
+            out["hand"].append(obs[:3].copy())  # Metaworld observations start with the hand
+            out["ep"].append(episode)
     env.close()
-    return np.stack(frames), np.asarray(progress), np.asarray(success, dtype=bool), np.stack(hand)
+    data = {k: np.asarray(v) for k, v in out.items()}
+    data["success"] = data["success"].astype(bool)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **data)
+    return data
 
 
 def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
@@ -76,125 +96,138 @@ def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ranks_a, ranks_b)[0, 1])
 
 
-def auc(nearer_positive: np.ndarray, nearer_negative: np.ndarray) -> float:
-    """P(a positive's score > a negative's), ties counted half."""
-    if len(nearer_positive) == 0 or len(nearer_negative) == 0:
+def concordance(closeness: np.ndarray, progress: np.ndarray, min_gap: float) -> float:
+    """Share of pairs (progress apart by > min_gap) where the more progressed is closer."""
+    gap = progress[:, None] - progress[None, :]
+    more = closeness[:, None] - closeness[None, :]
+    pairs = gap > min_gap
+    if not pairs.any():
         return float("nan")
-    diff = nearer_positive[:, None] - nearer_negative[None, :]
-    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
+    return float(((more > 0) + 0.5 * (more == 0))[pairs].mean())
 
 
-def scores(
-    distances: torch.Tensor, progress: np.ndarray, success: np.ndarray, same_pose: np.ndarray
-) -> dict[str, float]:
-    reward = LatentReward()
-    reward.fit(distances)
-    rewards = reward(distances).numpy()
-    nearest = np.argsort(distances.numpy())[: max(1, len(progress) // 20)]
-    closeness = -distances.numpy()
-    return {
-        "auc_success_at_goal_pose": auc(
-            closeness[same_pose & success], closeness[same_pose & ~success]
-        ),
-        "rank_corr_reward_progress": rank_correlation(-distances.numpy(), progress),
-        "success_share_of_nearest_5pct": float(success[nearest].mean()),
-        "mean_reward_success": float(rewards[success].mean()),
-        "mean_reward_failure": float(rewards[~success].mean()),
-    }
+def score(
+    distances: np.ndarray, data: dict[str, np.ndarray], goal: int, min_gap: float, rng: Any
+) -> tuple[float, float]:
+    near = np.flatnonzero(np.linalg.norm(data["hand"] - data["hand"][goal], axis=1) < 0.05)
+    if len(near) > 1500:
+        near = rng.choice(near, 1500, replace=False)
+    return (
+        rank_correlation(-distances, data["progress"]),
+        concordance(-distances[near], data["progress"][near], min_gap),
+    )
 
 
-def probe(args: argparse.Namespace, frame_size: int) -> dict[str, object]:
-    torch.manual_seed(args.seed)
+def reward_model(cfg: TrainConfig, data: dict[str, np.ndarray], env_steps: int, seed: int) -> Any:
+    """GoalLadder's reward source of ``cfg``, its VAE (if any) trained on the set as a run
+    trains it over ``env_steps`` (a batch every ``vae_update_every`` steps), then refreshed."""
+    g = cfg.goalladder
+    pool = build_judge_pool(JudgeConfig(), run_dir=None, seed=seed)  # never asked here
+    source = GoalLadderReward(
+        g,
+        frame_size=cfg.env.frame_size,
+        instruction=ENV_SPECS[cfg.env.name].instruction,
+        pool=pool,
+        device=torch.device("cpu"),
+        seed=seed,
+        picture_dir=None,
+    )
+    if source.vae is not None:
+        rng = np.random.default_rng(seed)
+        frames = data["frames"]
+        for _ in range(env_steps // g.vae_update_every):
+            source.vae.train_step(frames[np.sort(rng.integers(0, len(frames), g.vae_batch_size))])
+        source.encoder = source.vae.make_frozen_copy()
+    return source
+
+
+def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     start = time.perf_counter()
-    frames, progress, success, hand = collect(
-        args.env, frame_size, args.camera, args.episodes, args.length, args.seed
-    )
+    torch.manual_seed(args.seed)
+    data = collect(cfg, args.episodes, args.length, args.seed)
     collected = time.perf_counter() - start
-    if not success.any():
-        raise SystemExit("no successful frame collected: raise --episodes or --length")
-    trainer = VAETrainer(ConvVAE(frame_size), lr=args.lr)
-    rng = np.random.default_rng(args.seed)
-    pixels = torch.as_tensor(frames.reshape(len(frames), -1), dtype=torch.float32) / 255.0
-    # Goals drawn apart from the training's draws: every setting is scored on the same goals.
-    goals = np.random.default_rng(args.seed + 1).choice(
-        np.flatnonzero(success), size=min(args.goals, int(success.sum())), replace=False
-    )
-    same_pose = [np.linalg.norm(hand - hand[goal], axis=1) < 0.05 for goal in goals]
-
-    def mean_scores(features: torch.Tensor) -> dict[str, float]:
-        rows = [
-            scores(latent_distances(features, features[goal]), progress, success, pose)
-            for goal, pose in zip(goals, same_pose, strict=True)
-        ]
-        return {key: float(np.nanmean([row[key] for row in rows])) for key in rows[0]}
-
-    curve = []
-    for step in range(1, args.vae_steps + 1):
-        terms = trainer.train_step(frames[rng.integers(len(frames), size=args.batch)])
-        if step % args.score_every == 0 or step == args.vae_steps:
-            latent = mean_scores(encode_mean(trainer.vae.eval(), frames))
-            curve.append({"vae_steps": step, "recon": float(terms["recon"]), **latent})
-            print(
-                f"  {step:>6} VAE steps: recon {float(terms['recon']):.0f}, "
-                f"AUC at goal pose {latent['auc_success_at_goal_pose']:.2f}",
-                flush=True,
-            )
+    success, progress = data["success"], data["progress"]
+    if success.sum() < cfg.goalladder.target_goals:
+        raise SystemExit(f"{cfg.env.name}: too few successful frames collected")
+    min_gap = 0.1 * ENV_SPECS[cfg.env.name].progress_scale
+    source = reward_model(cfg, data, args.env_steps, args.seed)
+    with torch.inference_mode():
+        features = source.features(data["frames"])
+        pixels = PixelFeatures()(data["frames"])
+    rng = np.random.default_rng(args.seed + 1)
+    reward, pixel = [], []
+    for _ in range(args.goals):
+        # The target's goals, as the judge would rank them: the task done, the arm anywhere.
+        goals = rng.choice(np.flatnonzero(success), cfg.goalladder.target_goals, replace=False)
+        metric = GoalMetric(cfg.goalladder.target_goals)
+        metric.fit(features[goals], features[rng.choice(len(success), 2000, replace=False)])
+        reward.append(score(metric.distances(features).numpy(), data, goals[0], min_gap, rng))
+        plain = latent_distances(pixels, pixels[goals[0]]).numpy()
+        pixel.append(score(plain, data, goals[0], min_gap, rng))
     return {
-        "frame_size": frame_size,
-        "camera": args.camera or "default",
-        "vae_steps": args.vae_steps,
-        "batch": args.batch,
-        "frames": len(frames),
+        "progress_corr": float(np.nanmean([r[0] for r in reward])),
+        "object_sensitivity": float(np.nanmean([r[1] for r in reward])),
+        "pixels_progress_corr": float(np.nanmean([r[0] for r in pixel])),
+        "pixels_object_sensitivity": float(np.nanmean([r[1] for r in pixel])),
+        "env_steps": args.env_steps,
+        "vae_steps": 0 if source.vae is None else source.vae.steps,
+        "frames": len(success),
         "success_share": float(success.mean()),
-        "goals": len(goals),
-        "latent": curve[-1],
-        "latent_curve": curve,
-        "pixels": mean_scores(pixels),
+        "progress_range": [float(progress.min()), float(progress.max())],
+        "goals": args.goals,
         "collect_s": collected,
         "wall_s": time.perf_counter() - start,
     }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--env", default="drawer-close")
-    parser.add_argument("--frame-sizes", type=int, nargs="+", default=[64])
-    parser.add_argument("--camera", default=None)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", nargs="+", default=METAWORLD, choices=METAWORLD)
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument(
+        "--env-steps", type=int, default=50_000, help="the run's length the VAE is trained for"
+    )
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--length", type=int, default=200)
-    parser.add_argument("--vae-steps", type=int, default=4000)
-    parser.add_argument("--batch", type=int, default=32)
-    parser.add_argument("--lr", type=float, default=1e-4)
     parser.add_argument("--goals", type=int, default=30)
-    parser.add_argument("--score-every", type=int, default=2000, help="VAE steps between scores")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--torch-threads", type=int, default=2)
-    parser.add_argument("--tag", default="")
-    args = parser.parse_args()
-    if suite_of(args.env) != "metaworld":
-        parser.error(
-            "--env must be a Metaworld task (the arm-pose score reads the hand's position)"
-        )
+    parser.add_argument("--torch-threads", type=int, default=1)
+    parser.add_argument("--tag", default="preset")
+    args, extra = parser.parse_known_args()
+    extra = [a for a in extra if a != "--"]
     torch.set_num_threads(args.torch_threads)
 
-    path = RESULTS / f"reward_probe_{args.env}.json"
-    for frame_size in args.frame_sizes:
-        key = f"{frame_size}px-{args.camera or 'default'}-{args.vae_steps}x{args.batch}{args.tag}"
-        row = probe(args, frame_size)
-        described = [
-            f"{kind} corr {row[kind]['rank_corr_reward_progress']:+.2f}, "  # type: ignore[index]
-            f"nearest-5% success {row[kind]['success_share_of_nearest_5pct']:.2f}, "  # type: ignore[index]
-            f"AUC at goal pose {row[kind]['auc_success_at_goal_pose']:.2f}"  # type: ignore[index]
-            for kind in ("latent", "pixels")
-        ]
+    path = RESULTS / "reward_probe.json"
+    rows = {}
+    for env_name in args.envs:
+        cfg = train_config_from_argv(["--env", env_name, "--preset", args.preset, *extra])
+        row = probe_task(cfg, args)
+        row["config"] = {
+            "env": to_jsonable(cfg.env),
+            "goalladder": to_jsonable(cfg.goalladder),
+            "teacher": to_jsonable(cfg.judge.teacher),
+            "probe": {k: v for k, v in vars(args).items() if k not in ("envs", "tag")},
+            "flags": extra,
+        }
+        row["commit"] = git_commit()
+        rows[env_name] = row
         print(
-            f"{key}: {' | '.join(described)} | frames {row['frames']} "
-            f"(success {row['success_share']:.2f}), {row['wall_s']:.0f} s",
+            f"{env_name:<22} (a) {row['progress_corr']:+.2f}  (b) {row['object_sensitivity']:.2f}"
+            f"  | pixels {row['pixels_progress_corr']:+.2f} {row['pixels_object_sensitivity']:.2f}"
+            f"  ({row['wall_s']:.0f} s)",
             flush=True,
         )
         RESULTS.mkdir(exist_ok=True)
-        results = json.loads(path.read_text()) if path.exists() else {}  # other runs' rows
-        path.write_text(json.dumps({**results, key: row}, indent=1))
+        results = json.loads(path.read_text()) if path.exists() else {}
+        results.setdefault(args.tag, {})[env_name] = row
+        path.write_text(json.dumps(results, indent=1) + "\n")
+    print(f"\n{args.tag}: (a) progress corr >= 0.8, (b) object sensitivity >= 0.9")
+    print(f"{'task':<22} {'(a)':>6} {'(b)':>6} {'pixels (a)':>11} {'pixels (b)':>11}")
+    for env_name, row in rows.items():
+        print(
+            f"{env_name:<22} {row['progress_corr']:>+6.2f} {row['object_sensitivity']:>6.2f}"
+            f" {row['pixels_progress_corr']:>+11.2f} {row['pixels_object_sensitivity']:>11.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -85,7 +85,7 @@ def test_relabel_rewrites_every_reward_after_the_buffer_wraps(rows):
     assert (replay.reward[:, 0] >= 0).all() and (replay.reward[:, 0] <= 1).all()
     # every stored reward is the reward of its own frame under the new target
     latents = encode_mean(source.encoder, replay.frames[:50])
-    distances = latent_distances(latents, source.target_latent)
+    distances = latent_distances(latents, source.features(source.target.frame[None])[0])
     expected = source.closeness(distances).numpy()
     np.testing.assert_allclose(replay.reward[:, 0], expected, rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(replay.latents, latents.numpy(), rtol=1e-4, atol=1e-5)
@@ -255,3 +255,35 @@ def test_a_spent_budget_stops_queries_and_training_goes_on(tmp_path, capsys):
     assert last["vlm/queries"] == 5 and last["vlm/budget_exhausted"] == 1
     assert last["vlm/budget_skipped"] > 0
     assert "budget is spent" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("encoder", ["vae", "pixels"])
+def test_a_consensus_target_relabels_every_frame_with_its_own_distance(rows, encoder):
+    source = make_source(reward_encoder=encoder, target_goals=3, reward_gamma=1.0)
+    replay = filled_replay(source, rows[:60], capacity=60)
+    if encoder == "pixels":
+        assert source.vae is None and replay.latents is not None  # the helper's replay
+    source.goals.seed_with(
+        [replay.frames[i] for i in (0, 20, 40, 59)],
+        [replay.progress[i] for i in (0, 20, 40, 59)],
+        step=0,
+    )
+    source.update_target(step=30, replay=replay)
+    assert source.metric.weights is not None and source.metric.center is not None
+    # the centre is the mean of the target and the next two goals by rating
+    ranked = [source.target] + [c for c in source.goals.ranked() if c is not source.target]
+    goal_features = source.features(np.stack([c.frame for c in ranked[:3]]))
+    torch.testing.assert_close(source.metric.center, goal_features.mean(dim=0))
+    expected = source.closeness(source.metric.distances(source.features(replay.frames[:60])))
+    np.testing.assert_allclose(replay.reward[:, 0], expected.numpy(), rtol=1e-4, atol=1e-5)
+    new_reward, latent = source.reward_of_new(0.0, replay.frames[7])
+    assert new_reward == pytest.approx(float(replay.reward[7, 0]), abs=1e-4)
+    assert (latent is None) == (encoder == "pixels")
+
+
+def test_pixels_with_a_consensus_train_and_resume(tmp_path):
+    flags = ("--goalladder.reward-encoder", "pixels", "--goalladder.target-goals", "3")
+    summary, last = train_cartpole_debug(tmp_path, 300, *flags)
+    assert summary["steps"] == 300 and "reward/mean" in last and "vae/loss" not in last
+    summary, _ = train_cartpole_debug(tmp_path, 500, *flags)  # resumes from the checkpoint
+    assert summary["steps"] == 500

@@ -74,6 +74,13 @@ class GoalLadderConfig:
     """Env steps after which the reward encoder is no longer refreshed (and the VAE no longer
     trains); None: refreshed at every target update (paper). A fixed encoder keeps the order
     of the frames by closeness to a target from changing under the agent."""
+    reward_encoder: Literal["vae", "pixels"] = "vae"
+    """Features the reward measures closeness in: the VAE's latent (paper), or the frame's
+    own pixels (beyond the paper; no VAE is trained): see method/goal_metric.py."""
+    target_goals: int = 1
+    """Goals the target is made of: 1, the top-rated one (paper); k > 1, the consensus of the
+    k top-rated goals, each feature weighted by how well it separates them from the replay's
+    frames (beyond the paper; method/goal_metric.py)."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

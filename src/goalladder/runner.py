@@ -93,12 +93,15 @@ def validate(cfg: TrainConfig) -> None:
             "goalladder.vae-batch-size": g.vae_batch_size,
             "goalladder.vae-update-every": g.vae_update_every,
             "goalladder.frame-capacity": g.frame_capacity,
+            "goalladder.target-goals": g.target_goals,
         }
         if g.encoder_frozen_after is not None:
             positive["goalladder.encoder-frozen-after"] = g.encoder_frozen_after
     for name, value in positive.items():
         if value <= 0:
             raise ConfigError(f"--{name} must be positive, got {value}")
+    if cfg.uses_frames and cfg.goalladder.target_goals > cfg.goalladder.buffer_capacity:
+        raise ConfigError("--goalladder.target-goals cannot exceed --goalladder.buffer-capacity")
     if cfg.seed_steps < 0 or cfg.pretrain_steps < 0:
         raise ConfigError("--seed-steps and --pretrain-steps must be >= 0")
     if cfg.replay_capacity is not None and cfg.replay_capacity <= cfg.sac.batch_size:

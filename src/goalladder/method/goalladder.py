@@ -27,8 +27,9 @@ from goalladder.config import GoalLadderConfig
 from goalladder.judges.base import Observation, Query
 from goalladder.judges.pool import JudgePool
 from goalladder.method.goal_buffer import Candidate, GoalBuffer
-from goalladder.method.latent_reward import LatentReward, latent_distances
-from goalladder.method.vae import ConvVAE, VAETrainer, encode_mean
+from goalladder.method.goal_metric import GoalMetric, PixelFeatures
+from goalladder.method.latent_reward import LatentReward
+from goalladder.method.vae import ConvVAE, FrameBatch, VAETrainer, encode_mean
 from goalladder.report.plots import save_goal_buffer_picture, save_rating_plot
 from goalladder.rl.replay import ReplayBuffer
 
@@ -69,11 +70,18 @@ class GoalLadderReward:
         self.pool = pool
         self.device = device
         self.picture_dir = picture_dir
-        self.latent_dim = cfg.latent_dim
         self.rng = np.random.default_rng(seed + 7)
-        vae = ConvVAE(frame_size=frame_size, latent_dim=cfg.latent_dim)
-        self.vae = VAETrainer(vae, lr=cfg.vae_lr, beta=cfg.vae_beta, device=str(device))
-        self.encoder: ConvVAE = self.vae.make_frozen_copy()
+        # The VAE's latents are kept per transition (re-encoded at each refresh); pixels are
+        # the stored frames themselves.
+        self.vae: VAETrainer | None = None
+        self.encoder: ConvVAE | None = None
+        if cfg.reward_encoder == "vae":
+            vae = ConvVAE(frame_size=frame_size, latent_dim=cfg.latent_dim)
+            self.vae = VAETrainer(vae, lr=cfg.vae_lr, beta=cfg.vae_beta, device=str(device))
+            self.encoder = self.vae.make_frozen_copy()
+        self.latent_dim = cfg.latent_dim if self.vae is not None else 0
+        self._pixels = PixelFeatures(device)
+        self.metric = GoalMetric(cfg.target_goals)
         self.goals = GoalBuffer(
             capacity=cfg.buffer_capacity,
             initial_rating=cfg.initial_rating,
@@ -88,7 +96,6 @@ class GoalLadderReward:
             gamma=cfg.reward_gamma, normalisation=cfg.reward_normalisation
         )
         self.target: Candidate | None = None
-        self.target_latent: torch.Tensor | None = None
         self.latest_episode: np.ndarray | None = None
         self.admitted = 0
         self.relabels = 0
@@ -96,16 +103,24 @@ class GoalLadderReward:
         self._last_relabel: dict[str, float] = {}
         self._told_budget_spent = False
 
+    def features(self, frames: FrameBatch, encoder: ConvVAE | None = None) -> torch.Tensor:
+        """What closeness is measured in: latents through ``encoder`` (default: the reward
+        encoder), or pixels."""
+        encoder = encoder if encoder is not None else self.encoder
+        if encoder is None:
+            return self._pixels(frames)
+        return encode_mean(encoder, frames, batch_size=self.cfg.relabel_batch_size)
+
     # -- per transition ---------------------------------------------------------------------
     def reward_of_new(
         self, env_reward: float, frame: np.ndarray | None
     ) -> tuple[float, np.ndarray | None]:
         assert frame is not None, "GoalLadder needs a frame per transition"
-        latent = encode_mean(self.encoder, frame[None])
-        if self.target_latent is None:
-            return 0.0, latent[0].cpu().numpy()  # no target yet: nothing to reward
-        reward = self.closeness(latent_distances(latent, self.target_latent))
-        return float(reward[0]), latent[0].cpu().numpy()
+        features = self.features(frame[None])
+        latent = features[0].cpu().numpy() if self.latent_dim else None
+        if not self.metric.fitted:
+            return 0.0, latent  # no target yet: nothing to reward
+        return float(self.closeness(self.metric.distances(features))[0]), latent
 
     def on_episode_end(self, replay: ReplayBuffer, indices: np.ndarray) -> None:
         self.latest_episode = indices
@@ -136,11 +151,12 @@ class GoalLadderReward:
                 file=sys.stderr,
             )
 
-        trains_vae = self._refreshes_encoder(step)  # a frozen encoder would not use it
+        # A frozen encoder (or pixels) would not use the VAE.
+        trains_vae = self.vae is not None and self._refreshes_encoder(step)
         if trains_vae and step % cfg.vae_update_every == 0 and len(replay) >= cfg.vae_batch_size:
             start = time.perf_counter()
             picks = np.sort(self.rng.integers(0, len(replay), cfg.vae_batch_size))
-            self._last_vae = self.vae.train_step(replay.frames[picks])  # type: ignore[index]
+            self._last_vae = self.vae.train_step(replay.frames[picks])  # type: ignore[union-attr,index]
             timings["vae"] = time.perf_counter() - start
 
         if step % cfg.target_update_every == 0 and len(self.goals):
@@ -192,13 +208,19 @@ class GoalLadderReward:
         self.goals.prune(step=step)
         previous_target = self.target
         self.target = self._next_target()
+        others = [c for c in self.goals.ranked() if c is not self.target]
+        goal_frames = np.stack([c.frame for c in [self.target, *others][: self.cfg.target_goals]])
+        assert replay.frames is not None
+        sample = np.sort(self.rng.choice(len(replay), min(len(replay), 2000), replace=False))
         # The stored latents are the previous encoder's: the target seen through it says how
         # much the refresh alone reorders the frames by closeness.
-        previous_view = encode_mean(self.encoder, self.target.frame[None])[0]
-        self.target_latent = previous_view
-        if self._refreshes_encoder(step):
-            self.encoder = self.vae.make_frozen_copy()
-            self.target_latent = encode_mean(self.encoder, self.target.frame[None])[0]
+        previous_view = None
+        if self.vae is not None and replay.latents is not None:
+            previous_view = GoalMetric(self.cfg.target_goals)
+            previous_view.fit(self.features(goal_frames), torch.from_numpy(replay.latents[sample]))
+            if self._refreshes_encoder(step):
+                self.encoder = self.vae.make_frozen_copy()
+        self.metric.fit(self.features(goal_frames), self.features(replay.frames[sample]))
         self.relabel(replay, previous_view)
         self._last_relabel["goals/target_changed"] = float(
             previous_target is not None and previous_target.uid != self.target.uid
@@ -216,25 +238,21 @@ class GoalLadderReward:
         return top
 
     @torch.inference_mode()
-    def relabel(
-        self, replay: ReplayBuffer, previous_target_latent: torch.Tensor | None = None
-    ) -> None:
+    def relabel(self, replay: ReplayBuffer, previous_view: GoalMetric | None = None) -> None:
         """Re-encode every stored frame and rewrite every reward, wrapped buffer included.
 
-        With ``previous_target_latent`` (the target under the encoder that made the stored
+        With ``previous_view`` (the target fitted through the encoder that made the stored
         latents), the relabel also measures how much the new encoder reorders the frames by
         closeness to the target (``reward/encoder_rank_corr``, 1 = same order).
         """
-        assert replay.frames is not None and replay.latents is not None
-        assert self.target_latent is not None
+        assert replay.frames is not None and self.metric.fitted
         n = len(replay)
         previous_rewards = torch.from_numpy(replay.reward[:n, 0].copy())
         previous_distances = (
             None
-            if previous_target_latent is None
-            else latent_distances(
-                torch.from_numpy(replay.latents[:n]).to(self.device),  # read before rewritten
-                previous_target_latent,
+            if previous_view is None or replay.latents is None
+            else previous_view.distances(  # read before they are rewritten
+                torch.from_numpy(replay.latents[:n]).to(self.device)
             )
         )
         start = time.perf_counter()  # the diagnostics are left out of the relabel's time
@@ -242,9 +260,10 @@ class GoalLadderReward:
         distances = torch.empty(n, device=self.device)
         for lo in range(0, n, chunk):
             hi = min(lo + chunk, n)
-            latents = encode_mean(self.encoder, replay.frames[lo:hi], batch_size=chunk)
-            replay.latents[lo : lo + len(latents)] = latents.cpu().numpy()
-            distances[lo : lo + len(latents)] = latent_distances(latents, self.target_latent)
+            features = self.features(replay.frames[lo:hi])
+            if self.latent_dim and replay.latents is not None:
+                replay.latents[lo:hi] = features.cpu().numpy()
+            distances[lo:hi] = self.metric.distances(features)
         self.closeness.fit(distances)
         rewards = self.closeness(distances).cpu().numpy()
         replay.set_rewards(rewards)
@@ -295,8 +314,9 @@ class GoalLadderReward:
         # Queries still in flight are dropped: with the cache on, asking again costs nothing.
         return {
             "goals": self.goals.state_dict(),
-            "vae": self.vae.state_dict(),
-            "encoder": self.encoder.state_dict(),
+            "vae": None if self.vae is None else self.vae.state_dict(),
+            "encoder": None if self.encoder is None else self.encoder.state_dict(),
+            "metric": self.metric.state_dict(),
             "closeness": self.closeness.state_dict(),
             "target_uid": None if self.target is None else self.target.uid,
             "target": None
@@ -307,7 +327,6 @@ class GoalLadderReward:
                 "rating": self.target.rating,
                 "step_found": self.target.step_found,
             },
-            "target_latent": self.target_latent,
             "latest_episode": self.latest_episode,
             "pool": self.pool.state_dict(),
             "rng": self.rng.bit_generator.state,
@@ -317,8 +336,10 @@ class GoalLadderReward:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.goals.load_state_dict(state["goals"])
-        self.vae.load_state_dict(state["vae"])
-        self.encoder.load_state_dict(state["encoder"])
+        if self.vae is not None and self.encoder is not None:
+            self.vae.load_state_dict(state["vae"])
+            self.encoder.load_state_dict(state["encoder"])
+        self.metric.load_state_dict(state["metric"])
         self.closeness.load_state_dict(state["closeness"])
         if state["target"] is not None:
             t = state["target"]
@@ -329,7 +350,6 @@ class GoalLadderReward:
                 progress=t["progress"],
                 uid=state["target_uid"],
             )
-        self.target_latent = state["target_latent"]
         self.latest_episode = state["latest_episode"]
         self.pool.load_state_dict(state["pool"])
         self.rng.bit_generator.state = state["rng"]
