@@ -154,11 +154,15 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     with torch.inference_mode():
         features = source.features(data["frames"])
         pixels = PixelFeatures()(data["frames"])
-    rng = np.random.default_rng(args.seed + 1)
+    # The targets, as the judge would rank them: the task done, the arm anywhere. The top
+    # goals are drawn alike whatever the number of goals, so settings are scored on them all.
+    done = np.flatnonzero(success)
+    tops = np.random.default_rng(args.seed + 1).choice(done, args.goals, replace=False)
+    rng = np.random.default_rng(args.seed + 2)
     reward, pixel = [], []
-    for _ in range(args.goals):
-        # The target's goals, as the judge would rank them: the task done, the arm anywhere.
-        goals = rng.choice(np.flatnonzero(success), cfg.goalladder.target_goals, replace=False)
+    for top in tops:
+        others = rng.choice(done[done != top], cfg.goalladder.target_goals - 1, replace=False)
+        goals = np.concatenate([[top], others])
         metric = GoalMetric(cfg.goalladder.target_goals)
         metric.fit(features[goals], features[rng.choice(len(success), 2000, replace=False)])
         reward.append(score(metric.distances(features).numpy(), data, goals[0], min_gap, rng))
@@ -189,7 +193,7 @@ def main() -> None:
     )
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--length", type=int, default=200)
-    parser.add_argument("--goals", type=int, default=30)
+    parser.add_argument("--goals", type=int, default=100, help="targets scored per task")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--tag", default="preset")

@@ -235,6 +235,7 @@ def test_train_end_to_end_writes_the_method_metrics_and_pictures(tmp_path):
     ):
         assert key in last, key
     assert (tmp_path / "goals" / "ratings.png").stat().st_size > 1000
+    assert (tmp_path / "goals" / "targets.png").stat().st_size > 1000
     assert any((tmp_path / "goals").glob("buffer_*.png"))
 
 

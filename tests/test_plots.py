@@ -5,13 +5,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
 from PIL import Image
 
 from goalladder.report.plots import (
     RunCurve,
+    bootstrap_ci,
     plot_learning_curves,
     plot_runs_grid,
     run_curve,
+    save_target_strip,
     value_at,
 )
 
@@ -68,3 +72,24 @@ def test_value_at_holds_the_last_value():
     points = [(1000, 0.0), (5000, 1.0)]
     assert value_at(points, 1000) == 0.0 and value_at(points, 4999) == 0.0
     assert value_at(points, 5000) == 1.0 and value_at(points, 9000) == 1.0
+
+
+def test_bootstrap_ci_brackets_the_mean_and_narrows_with_more_seeds() -> None:
+    assert bootstrap_ci([0.5]) == (0.5, 0.5)
+    low, high = bootstrap_ci([0.0, 1.0, 1.0])
+    assert 0.0 <= low < 2 / 3 < high <= 1.0
+    rng = np.random.default_rng(0)
+    few, many = rng.normal(0, 1, 4), rng.normal(0, 1, 400)
+    width = [h - lo for lo, h in (bootstrap_ci(few), bootstrap_ci(many))]
+    assert width[1] < width[0] / 2
+    assert bootstrap_ci(many)[0] < many.mean() < bootstrap_ci(many)[1]
+    assert bootstrap_ci([2.0, 2.0]) == pytest.approx((2.0, 2.0))
+
+
+def test_target_strip_draws_one_tile_per_update_thinned(tmp_path: Path) -> None:
+    frames = [np.full((8, 8, 3), 8 * i, np.uint8) for i in range(30)]
+    path = tmp_path / "targets.png"
+    save_target_strip([(1000 * i, f, -0.1 * i) for i, f in enumerate(frames)], path, columns=6)
+    wide = Image.open(path).size
+    save_target_strip([(0, frames[0], 0.0), (1000, frames[1], 0.0)], path, columns=6)
+    assert Image.open(path).size[0] < wide[0]  # 2 tiles against 6

@@ -30,7 +30,11 @@ from goalladder.method.goal_buffer import Candidate, GoalBuffer
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.latent_reward import LatentReward
 from goalladder.method.vae import ConvVAE, FrameBatch, VAETrainer, encode_mean
-from goalladder.report.plots import save_goal_buffer_picture, save_rating_plot
+from goalladder.report.plots import (
+    save_goal_buffer_picture,
+    save_rating_plot,
+    save_target_strip,
+)
 from goalladder.rl.replay import ReplayBuffer
 
 DISCOVERY, RANKING = "discovery", "ranking"
@@ -97,6 +101,7 @@ class GoalLadderReward:
         )
         self.target: Candidate | None = None
         self.latest_episode: np.ndarray | None = None
+        self.target_history: list[tuple[int, np.ndarray, float]] = []  # for the strip picture
         self.admitted = 0
         self.relabels = 0
         self._last_vae: dict[str, torch.Tensor] = {}
@@ -225,9 +230,11 @@ class GoalLadderReward:
         self._last_relabel["goals/target_changed"] = float(
             previous_target is not None and previous_target.uid != self.target.uid
         )
+        self.target_history.append((step, self.target.frame, self.target.progress))
         if self.picture_dir is not None:
             save_goal_buffer_picture(self.goals.ranked(), self.picture_dir, step, self.target.uid)
             save_rating_plot(self.goals.history(), self.picture_dir / "ratings.png")
+            save_target_strip(self.target_history, self.picture_dir / "targets.png")
 
     def _next_target(self) -> Candidate:
         """The top goal, unless the current target is still held and rated within the margin."""
@@ -332,6 +339,13 @@ class GoalLadderReward:
             "rng": self.rng.bit_generator.state,
             "admitted": self.admitted,
             "relabels": self.relabels,
+            "target_history": {
+                "steps": np.array([t[0] for t in self.target_history], dtype=np.int64),
+                "frames": np.stack([t[1] for t in self.target_history])
+                if self.target_history
+                else np.zeros((0, 1, 1, 3), np.uint8),
+                "progress": np.array([t[2] for t in self.target_history], dtype=np.float64),
+            },
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -355,6 +369,13 @@ class GoalLadderReward:
         self.rng.bit_generator.state = state["rng"]
         self.admitted = int(state["admitted"])
         self.relabels = int(state["relabels"])
+        kept = state["target_history"]
+        self.target_history = [
+            (int(step), frame, float(progress))
+            for step, frame, progress in zip(
+                kept["steps"], kept["frames"], kept["progress"], strict=True
+            )
+        ]
 
     def close(self) -> None:
         self.pool.close()

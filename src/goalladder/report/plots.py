@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -43,6 +44,27 @@ def save_goal_buffer_picture(
     fig.savefig(folder / "buffer_latest.png", dpi=110)
     plt.close(fig)
     return path
+
+
+def save_target_strip(
+    targets: Sequence[tuple[int, Any, float]], path: Path, columns: int = 12
+) -> None:
+    """The target goal over training, one tile per target update (the paper's Figure 2):
+    (step, frame, ground-truth progress) triples, thinned to ``columns`` tiles evenly."""
+    if not targets:
+        return
+    picks = sorted({round(i * (len(targets) - 1) / max(columns - 1, 1)) for i in range(columns)})
+    shown = [targets[i] for i in picks]
+    fig, axes = plt.subplots(1, len(shown), figsize=(1.4 * len(shown), 1.8), squeeze=False)
+    for ax, (step, frame, progress) in zip(axes[0], shown, strict=True):
+        ax.imshow(frame)
+        ax.axis("off")
+        ax.set_title(f"{step / 1000:g}k\np {progress:.2f}", fontsize=7)
+    fig.suptitle("target goal over training", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def save_rating_plot(history: Iterable[tuple[int, int, float]], path: Path) -> None:
@@ -101,13 +123,28 @@ def value_at(points: Sequence[tuple[int, float]], step: int) -> float:
     return points[max(index, 0)][1]
 
 
+def bootstrap_ci(
+    values: Sequence[float], level: float = 0.95, resamples: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval of the mean over ``values`` (seeds)."""
+    x = np.asarray(values, dtype=np.float64)
+    if len(x) < 2:
+        return float(x.mean()), float(x.mean())
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), (resamples, len(x)))].mean(axis=1)
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(means, [tail, 100 - tail])
+    return float(low), float(high)
+
+
 def plot_learning_curves(
     runs: Mapping[str, Sequence[RunCurve]],
     path: Path,
     keys: Sequence[str] = ("eval/success",),
     title: str = "",
 ) -> None:
-    """Mean (and min-max band over seeds) of each key against env steps, one line per label."""
+    """Mean over seeds of each key against env steps, one line per label, with a 95%
+    bootstrap confidence band of the mean."""
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
         for label, curves in runs.items():
@@ -124,8 +161,9 @@ def plot_learning_curves(
                 steps, mean, label=f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})"
             )
             if len(series) > 1:
+                bands = [bootstrap_ci(v) for v in values]
                 ax.fill_between(
-                    steps, [min(v) for v in values], [max(v) for v in values], alpha=0.2
+                    steps, [b[0] for b in bands], [b[1] for b in bands], alpha=0.2, lw=0
                 )
         ax.set_xlabel("environment step")
         ax.set_ylabel(key)
