@@ -137,6 +137,23 @@ def bootstrap_ci(
     return float(low), float(high)
 
 
+def _draw_mean_band(ax: Any, label: str, curves: Sequence[RunCurve], key: str) -> None:
+    """The mean over runs of ``key`` and its 95% bootstrap band, one line on ``ax``."""
+    series = [sorted(curve.series.get(key, [])) for curve in curves]
+    series = [s for s in series if s]
+    steps = sorted({t for s in series for t, _ in s})
+    if not steps:
+        return
+    # A run logged more often than another is read at the others' steps by its last value
+    # so far (evaluations hold until the next one).
+    values = [[value_at(s, t) for s in series if s[0][0] <= t] for t in steps]
+    mean = [sum(v) / len(v) for v in values]
+    ax.plot(steps, mean, label=f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})")
+    if len(series) > 1:
+        bands = [bootstrap_ci(v) for v in values]
+        ax.fill_between(steps, [b[0] for b in bands], [b[1] for b in bands], alpha=0.2, lw=0)
+
+
 def plot_learning_curves(
     runs: Mapping[str, Sequence[RunCurve]],
     path: Path,
@@ -148,29 +165,45 @@ def plot_learning_curves(
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
         for label, curves in runs.items():
-            series = [sorted(curve.series.get(key, [])) for curve in curves]
-            series = [s for s in series if s]
-            steps = sorted({t for s in series for t, _ in s})
-            if not steps:
-                continue
-            # A run logged more often than another is read at the others' steps by its last
-            # value so far (evaluations hold until the next one).
-            values = [[value_at(s, t) for s in series if s[0][0] <= t] for t in steps]
-            mean = [sum(v) / len(v) for v in values]
-            ax.plot(
-                steps, mean, label=f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})"
-            )
-            if len(series) > 1:
-                bands = [bootstrap_ci(v) for v in values]
-                ax.fill_between(
-                    steps, [b[0] for b in bands], [b[1] for b in bands], alpha=0.2, lw=0
-                )
+            _draw_mean_band(ax, label, curves, key)
         ax.set_xlabel("environment step")
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_task_grid(
+    tasks: Mapping[str, Mapping[str, Sequence[RunCurve]]],
+    path: Path,
+    key: str = "eval/success",
+    title: str = "",
+) -> None:
+    """One panel per task, one line per method: the mean over seeds with its 95% bootstrap
+    band (the paper's main figure)."""
+    columns = min(len(tasks), 4) or 1
+    rows = (len(tasks) + columns - 1) // columns or 1
+    fig, axes = plt.subplots(rows, columns, figsize=(3.6 * columns, 2.8 * rows), squeeze=False)
+    for ax in axes.flat[len(tasks) :]:
+        ax.axis("off")
+    for ax, (task, runs) in zip(axes.flat, tasks.items(), strict=False):
+        for label, curves in runs.items():
+            _draw_mean_band(ax, label, curves, key)
+        ax.set_title(task, fontsize=9)
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6, loc="upper left")
+    for ax in axes[:, 0]:
+        ax.set_ylabel(key, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
