@@ -288,3 +288,11 @@ def test_pixels_with_a_consensus_train_and_resume(tmp_path):
     assert summary["steps"] == 300 and "reward/mean" in last and "vae/loss" not in last
     summary, _ = train_cartpole_debug(tmp_path, 500, *flags)  # resumes from the checkpoint
     assert summary["steps"] == 500
+
+
+def test_the_exploration_bonus_raises_the_rewards_sac_trains_on(tmp_path):
+    flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels")
+    _, plain = train_cartpole_debug(tmp_path / "plain", 300, *flags)
+    _, bonus = train_cartpole_debug(tmp_path / "bonus", 300, *flags, "--exploration-bonus", "5")
+    # the critic learns the bonus as value: its Q estimates grow with the added reward
+    assert bonus["train/q"] > plain["train/q"] + 1.0

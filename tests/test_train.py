@@ -37,6 +37,12 @@ def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
             ["train", "--env", "cartpole", "--goalladder.encoder-frozen-after", "0"],
             "encoder-frozen-after must be positive",
         ),
+        (["train", "--env", "cartpole", "--exploration-bonus", "-1"], "exploration-bonus"),
+        (["train", "--env", "drawer-open", "--env.start-noise", "0.5"], "start-noise"),
+        (
+            ["train", "--env", "cartpole", "--goalladder.target-goals", "11"],
+            "cannot exceed --goalladder.buffer-capacity",
+        ),
         (["train", "--env", "cartpole", "--no-such-flag", "1"], "Unrecognized"),
         (["train", "--env", "cartpole", "--run-dir", "/proc/forbidden/run"], "not writable"),
         (["frobnicate"], "unknown command"),

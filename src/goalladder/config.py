@@ -123,6 +123,10 @@ class TrainConfig:
     pretrain_steps: int = 0
     """PEBBLE's unsupervised state-entropy pre-training steps after the seed steps (the
     cpu and paper presets: 9000 on Metaworld, as the paper)."""
+    exploration_bonus: float = 0.0
+    """Beyond the paper (0: none): after the pre-training, this times the same state-entropy
+    reward (k-NN novelty, scaled by its running std) is added to every sampled reward, so
+    exploration goes on while the learned reward has nothing to point at yet."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     eval_every: int = 5000

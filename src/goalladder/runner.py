@@ -102,6 +102,8 @@ def validate(cfg: TrainConfig) -> None:
             raise ConfigError(f"--{name} must be positive, got {value}")
     if cfg.uses_frames and cfg.goalladder.target_goals > cfg.goalladder.buffer_capacity:
         raise ConfigError("--goalladder.target-goals cannot exceed --goalladder.buffer-capacity")
+    if not 0.0 <= cfg.exploration_bonus < float("inf"):
+        raise ConfigError(f"--exploration-bonus must be >= 0, got {cfg.exploration_bonus}")
     if cfg.seed_steps < 0 or cfg.pretrain_steps < 0:
         raise ConfigError("--seed-steps and --pretrain-steps must be >= 0")
     if cfg.replay_capacity is not None and cfg.replay_capacity <= cfg.sac.batch_size:

@@ -129,6 +129,7 @@ class Trainer:
         self.wall_time_s = 0.0
         self.entropy_stats = RunningStd()
         self.pretrain_done = cfg.pretrain_steps == 0
+        self._reference: torch.Tensor | None = None  # states the exploration bonus compares to
         self.timers = _Timers()
         self._stop_requested = False
         # One thread does all the training env's rendering (a GL context stays on one thread).
@@ -197,10 +198,27 @@ class Trainer:
             batch.reward = state_entropy_reward(
                 batch.next_obs, stored, cfg.pretrain_knn, self.entropy_stats
             )
-        elif not self.pretrain_done:
-            self.agent.reset_critic()
-            self.pretrain_done = True
+        else:
+            if not self.pretrain_done:
+                self.agent.reset_critic()
+                self.pretrain_done = True
+            if cfg.exploration_bonus > 0:
+                batch.reward = batch.reward + cfg.exploration_bonus * state_entropy_reward(
+                    batch.next_obs, self._entropy_reference(), cfg.pretrain_knn, self.entropy_stats
+                )
         return self.agent.update(batch)
+
+    def _entropy_reference(self) -> torch.Tensor:
+        """The stored states the exploration bonus measures novelty against: all of them up
+        to 10k, else 10k drawn afresh every 1,000 steps (k-NN over 100k would cost more than
+        the SAC update)."""
+        stored = self.replay.stored_obs()
+        if len(stored) <= 10_000:
+            return stored
+        if self._reference is None or self.step % 1000 == 0:
+            picks = torch.from_numpy(self.rng.choice(len(stored), 10_000, replace=False))
+            self._reference = stored[picks.to(stored.device)]
+        return self._reference
 
     def _install_signal_handlers(self) -> Callable[[], None]:
         def request_stop(signum: int, frame: FrameType | None) -> None:
