@@ -14,6 +14,11 @@ the arm anywhere; ``--goalladder.target-goals k`` draws k) it scores:
   pairs whose progress differs by more than a tenth of the task's span: the share where
   the one with the object nearer its goal gets more reward (0.5: blind to the object; goal
   >= 0.9);
+- (c) ``done_at_object_over_idle``: the chance that a frame with the task done and the hand
+  still at the object (within 8 cm) gets more reward than one with the task undone and the
+  hand away (over 15 cm). An agent has to bring the hand to the object to do the task: a
+  reward that pays less for that than for idling away from it (c < 0.5) teaches it to stay
+  away, whatever (b) says;
 
 and the same two for the plain pixel distance, as a reference. One row per task, printed as
 a table, merged into benchmarks/results/reward_probe.json under the tag with the resolved
@@ -51,7 +56,7 @@ DATA = Path("runs/probe")
 METAWORLD = [name for name, spec in ENV_SPECS.items() if spec.suite == "metaworld"]
 # Steps the expert acts before uniform random actions take over, one per episode in turn.
 EXPERT_STEPS = (0, 0, 20, 40, 60, 80, 120, 200)
-DATA_VERSION = 1  # bump when the collection changes, so stale caches are not reused
+DATA_VERSION = 2  # bump when the collection changes, so stale caches are not reused
 
 
 def collect(cfg: TrainConfig, episodes: int, length: int, seed: int) -> dict[str, np.ndarray]:
@@ -68,7 +73,8 @@ def collect(cfg: TrainConfig, episodes: int, length: int, seed: int) -> dict[str
     )
     expert = expert_policy(env)
     rng = np.random.default_rng(seed)
-    out: dict[str, list[Any]] = {k: [] for k in ("frames", "progress", "success", "hand", "ep")}
+    keys = ("frames", "progress", "success", "hand", "object", "ep")
+    out: dict[str, list[Any]] = {k: [] for k in keys}
     for episode in range(episodes):
         expert_steps = EXPERT_STEPS[episode % len(EXPERT_STEPS)]
         obs, _ = env.reset(seed=seed + episode)
@@ -82,6 +88,7 @@ def collect(cfg: TrainConfig, episodes: int, length: int, seed: int) -> dict[str
             out["progress"].append(info["progress"])
             out["success"].append(info["success"])
             out["hand"].append(obs[:3].copy())  # Metaworld observations start with the hand
+            out["object"].append(obs[4:7].copy())  # then the gripper, then the object
             out["ep"].append(episode)
     env.close()
     data = {k: np.asarray(v) for k, v in out.items()}
@@ -108,14 +115,29 @@ def concordance(closeness: np.ndarray, progress: np.ndarray, min_gap: float) -> 
 
 def score(
     distances: np.ndarray, data: dict[str, np.ndarray], goal: int, min_gap: float, rng: Any
-) -> tuple[float, float]:
+) -> tuple[float, float, float]:
+    """(a), (b) and (c) for one target (see the module)."""
     near = np.flatnonzero(np.linalg.norm(data["hand"] - data["hand"][goal], axis=1) < 0.05)
     if len(near) > 1500:
         near = rng.choice(near, 1500, replace=False)
+    reach = np.linalg.norm(data["hand"] - data["object"], axis=1)
+    working = data["success"] & (reach < 0.08)  # the task done, the hand still at the object
+    idle = ~data["success"] & (reach > 0.15)  # not done, the hand away from the object
     return (
         rank_correlation(-distances, data["progress"]),
         concordance(-distances[near], data["progress"][near], min_gap),
+        auc(-distances[working], -distances[idle], rng),
     )
+
+
+def auc(positive: np.ndarray, negative: np.ndarray, rng: Any, most: int = 2000) -> float:
+    """P(a positive's score > a negative's), ties counted half; NaN if either is empty."""
+    if len(positive) == 0 or len(negative) == 0:
+        return float("nan")
+    positive = rng.choice(positive, min(most, len(positive)), replace=False)
+    negative = rng.choice(negative, min(most, len(negative)), replace=False)
+    diff = positive[:, None] - negative[None, :]
+    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
 
 
 def reward_model(cfg: TrainConfig, data: dict[str, np.ndarray], env_steps: int, seed: int) -> Any:
@@ -171,8 +193,10 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     return {
         "progress_corr": float(np.nanmean([r[0] for r in reward])),
         "object_sensitivity": float(np.nanmean([r[1] for r in reward])),
+        "done_at_object_over_idle": float(np.nanmean([r[2] for r in reward])),
         "pixels_progress_corr": float(np.nanmean([r[0] for r in pixel])),
         "pixels_object_sensitivity": float(np.nanmean([r[1] for r in pixel])),
+        "pixels_done_at_object_over_idle": float(np.nanmean([r[2] for r in pixel])),
         "env_steps": args.env_steps,
         "vae_steps": 0 if source.vae is None else source.vae.steps,
         "frames": len(success),
@@ -217,7 +241,9 @@ def main() -> None:
         rows[env_name] = row
         print(
             f"{env_name:<22} (a) {row['progress_corr']:+.2f}  (b) {row['object_sensitivity']:.2f}"
+            f"  (c) {row['done_at_object_over_idle']:.2f}"
             f"  | pixels {row['pixels_progress_corr']:+.2f} {row['pixels_object_sensitivity']:.2f}"
+            f" {row['pixels_done_at_object_over_idle']:.2f}"
             f"  ({row['wall_s']:.0f} s)",
             flush=True,
         )
@@ -226,11 +252,12 @@ def main() -> None:
         results.setdefault(args.tag, {})[env_name] = row
         path.write_text(json.dumps(results, indent=1) + "\n")
     print(f"\n{args.tag}: (a) progress corr >= 0.8, (b) object sensitivity >= 0.9")
-    print(f"{'task':<22} {'(a)':>6} {'(b)':>6} {'pixels (a)':>11} {'pixels (b)':>11}")
+    print(f"{'task':<22} {'(a)':>6} {'(b)':>6} {'(c)':>6}   pixels (a) (b) (c)")
     for env_name, row in rows.items():
         print(
             f"{env_name:<22} {row['progress_corr']:>+6.2f} {row['object_sensitivity']:>6.2f}"
-            f" {row['pixels_progress_corr']:>+11.2f} {row['pixels_object_sensitivity']:>11.2f}"
+            f" {row['done_at_object_over_idle']:>6.2f}   {row['pixels_progress_corr']:>+6.2f}"
+            f" {row['pixels_object_sensitivity']:.2f} {row['pixels_done_at_object_over_idle']:.2f}"
         )
 
 
