@@ -200,14 +200,7 @@ def plot_task_grid(
         ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc="upper left")
-    for ax in axes[:, 0]:
-        ax.set_ylabel(key, fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_grid(fig, axes, key, title, path)
 
 
 def plot_runs_grid(
@@ -235,14 +228,19 @@ def plot_runs_grid(
         ax.grid(alpha=0.3)
         if len(runs[label]) > 1:
             ax.legend(fontsize=6, loc="lower right")
-    for ax in axes[:, 0]:
-        ax.set_ylabel(key, fontsize=8)
     for index, ax in enumerate(axes.flat[: len(labels)]):
         ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.tick_params(labelsize=7)
         if index + columns >= len(labels):  # nothing drawn below: this panel shows the axis
             ax.tick_params(labelbottom=True)
             ax.set_xlabel("environment step", fontsize=8)
+    _save_grid(fig, axes, key, title, path)
+
+
+def _save_grid(fig: Any, axes: Any, key: str, title: str, path: Path) -> None:
+    """Label the grid's left column and write the figure."""
+    for ax in axes[:, 0]:
+        ax.set_ylabel(key, fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
