@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import fcntl
 import json
+import shutil
 from pathlib import Path
 from typing import Any, get_args
 
@@ -61,7 +62,11 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
         previous = r["step"]
         if r["step"] == first_step:
             wall_at, queries_at = wall, r.get("vlm/queries")
+    meta_path = run_dir / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     return {
+        "config": config,  # the resolved config and the commit: the row can be rerun exactly
+        "commit": meta.get("git_commit"),
         "pretrain_steps": int(config["pretrain_steps"]),
         "learning_from": learning_from,
         "eval_curve": curve,
@@ -71,6 +76,16 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
         "evals_since_first": len(since),
         "evals_since_first_ge_threshold": sum(s >= threshold for s in since),
     }
+
+
+def copy_goal_pictures(run_dir: Path, out: Path, stem: str) -> None:
+    """The target over training and the ratings, beside the results (run directories are
+    not kept in the repository)."""
+    for picture in ("targets", "ratings"):
+        source = run_dir / "goals" / f"{picture}.png"
+        if source.exists():
+            out.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(source, out / f"{stem}_{picture}.png")
 
 
 def main() -> None:
@@ -87,11 +102,16 @@ def main() -> None:
         help="label of a variant (e.g. topview): runs/bench/<env>/<method>-<tag>/seed<k>",
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument(
+        "--redraw",
+        action="store_true",
+        help="train nothing: refresh the task's rows from their run directories and redraw",
+    )
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
 
     results = []
-    for method in args.methods:
+    for method in [] if args.redraw else args.methods:
         label = f"{method}-{args.tag}" if args.tag else method
         for seed in args.seeds:
             run_dir = Path("runs/bench") / args.env / label / f"seed{seed}"
@@ -131,7 +151,7 @@ def main() -> None:
                     **eval_record(run_dir, args.threshold),
                 }
             )
-            print(json.dumps(results[-1]), flush=True)
+            print(json.dumps({k: v for k, v in results[-1].items() if k != "config"}), flush=True)
 
     args.out.mkdir(parents=True, exist_ok=True)
     stem = f"learning_{args.env}"
@@ -148,6 +168,10 @@ def main() -> None:
             run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
             if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
                 r.update(eval_record(run_dir, args.threshold))
+                if args.redraw or (r["method"], r["seed"]) in ran:
+                    copy_goal_pictures(
+                        run_dir, args.out / "goals", f"{args.env}_{r['method']}_seed{r['seed']}"
+                    )
         handle.seek(0)
         handle.truncate()
         handle.write(json.dumps(results, indent=2) + "\n")
