@@ -20,7 +20,7 @@ the arm anywhere; ``--goalladder.target-goals k`` draws k) it scores:
   reward that pays less for that than for idling away from it (c < 0.5) teaches it to stay
   away, whatever (b) says;
 
-and the same two for the plain pixel distance, as a reference. One row per task, printed as
+and the same three for the plain pixel distance, as a reference. One row per task, printed as
 a table, merged into benchmarks/results/reward_probe.json under the tag with the resolved
 method config and the commit. Extra arguments after ``--`` are `goalladder train` flags:
 
@@ -120,14 +120,18 @@ def score(
     near = np.flatnonzero(np.linalg.norm(data["hand"] - data["hand"][goal], axis=1) < 0.05)
     if len(near) > 1500:
         near = rng.choice(near, 1500, replace=False)
-    reach = np.linalg.norm(data["hand"] - data["object"], axis=1)
-    working = data["success"] & (reach < 0.08)  # the task done, the hand still at the object
-    idle = ~data["success"] & (reach > 0.15)  # not done, the hand away from the object
     return (
         rank_correlation(-distances, data["progress"]),
         concordance(-distances[near], data["progress"][near], min_gap),
-        auc(-distances[working], -distances[idle], rng),
+        auc(-distances[data["working"]], -distances[data["idle"]], rng),
     )
+
+
+def add_reach_masks(data: dict[str, np.ndarray]) -> None:
+    """The frames (c) compares, once per set: the same for every target."""
+    reach = np.linalg.norm(data["hand"] - data["object"], axis=1)
+    data["working"] = data["success"] & (reach < 0.08)  # done, the hand still at the object
+    data["idle"] = ~data["success"] & (reach > 0.15)  # not done, the hand away from it
 
 
 def auc(positive: np.ndarray, negative: np.ndarray, rng: Any, most: int = 2000) -> float:
@@ -168,6 +172,7 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     data = collect(cfg, args.episodes, args.length, args.seed)
     collected = time.perf_counter() - start
+    add_reach_masks(data)
     success, progress = data["success"], data["progress"]
     if success.sum() < cfg.goalladder.target_goals:
         raise SystemExit(f"{cfg.env.name}: too few successful frames collected")

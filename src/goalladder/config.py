@@ -126,7 +126,10 @@ class TrainConfig:
     exploration_bonus: float = 0.0
     """Beyond the paper (0: none): after the pre-training, this times the same state-entropy
     reward (k-NN novelty, scaled by its running std) is added to every sampled reward, so
-    exploration goes on while the learned reward has nothing to point at yet."""
+    exploration goes on while the learned reward has nothing to point at yet. Measured on
+    drawer-open (seed 0, pixels consensus of 5, exponent 5): at 0.05 the drawer was opened
+    more than 2 cm in 126 frames over 48k steps, against 40 over 25k in the run without it
+    (exponent 20); success stayed 0 in both (benchmarks/README.md)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     eval_every: int = 5000
