@@ -218,13 +218,21 @@ def test_foreign_or_damaged_run_directories_are_one_line(tmp_path):
 
     run_dir = tmp_path / "run"
     train_oracle_debug(run_dir, 200)
-    checkpoint = run_dir / "checkpoint.pt"
+    checkpoint, previous = run_dir / "checkpoint.pt", run_dir / "checkpoint.prev.pt"
+    assert torch.load(previous, weights_only=False)["step"] == 200  # kept beside the latest
+    # A damaged latest checkpoint: the previous one is resumed from, with one warning line.
     checkpoint.write_bytes(checkpoint.read_bytes()[:5000])  # truncated
+    result = run_cli("eval", str(run_dir), "--episodes", "1", timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "using the previous one, checkpoint.prev.pt (step 200)" in result.stderr
+    # Both damaged: refused with one line, never a traceback.
+    previous.write_bytes(previous.read_bytes()[:5000])
     for args in (("eval", str(run_dir)), ("train", "--env", "cartpole", "--method", "oracle",
                  *DEBUG, "--steps", "400", "--run-dir", str(run_dir))):  # fmt: skip
         result = run_cli(*args, timeout=60)
         assert result.returncode == 2, result.stderr[-2000:]
         assert result.stderr.count("\n") == 1 and "cannot read" in result.stderr
+    previous.unlink()
     # A checkpoint holding an object of any other type is refused, not unpickled.
     torch.save({"step": 1, "agent": datetime.datetime.now()}, checkpoint)
     result = run_cli("eval", str(run_dir), timeout=60)

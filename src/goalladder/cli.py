@@ -105,6 +105,7 @@ def train_config_from_argv(argv: list[str]) -> TrainConfig:
 
 
 def cmd_train(argv: list[str]) -> int:
+    from goalladder.errors import RunHalted
     from goalladder.judges.errors import JudgeSetupError
     from goalladder.runner import ConfigError, prepare, run_training
     from goalladder.runs import CheckpointError, RunDirError
@@ -118,8 +119,11 @@ def cmd_train(argv: list[str]) -> int:
         summary = run_training(cfg, run_dir)
     except CheckpointError as error:  # raised before any compute: the resume's first step
         fail(f"{error}; use --fresh to start over")
-    except ConfigError as error:  # e.g. a stored replay the new settings cannot take
+    except (ConfigError, RunDirError) as error:  # e.g. a stored replay the new settings cannot take
         fail(str(error))
+    except RunHalted as error:  # mid-run: a full disk, a diverged update
+        print(f"goalladder: error: {error}", file=sys.stderr)
+        return 1
     print(human_summary(cfg, run_dir, summary), file=sys.stderr)
     print(json.dumps({"run_dir": str(run_dir), **summary}, default=str))
     return 0
@@ -154,11 +158,11 @@ class EvalConfig:
 def cmd_eval(argv: list[str]) -> int:
     from goalladder.envs import ENV_SPECS
     from goalladder.runner import build_agent, make_env_of, resolve_device
-    from goalladder.runs import CheckpointError, load_checkpoint
+    from goalladder.runs import CheckpointError, has_checkpoint, load_checkpoint
     from goalladder.trainer import evaluate
 
     args = parse_dataclass(EvalConfig, EvalConfig(run_dir=Path(".")), argv, "goalladder eval")
-    if not (args.run_dir / "config.json").exists() or not (args.run_dir / "checkpoint.pt").exists():
+    if not (args.run_dir / "config.json").exists() or not has_checkpoint(args.run_dir):
         fail(f"{args.run_dir} holds no checkpoint (config.json and checkpoint.pt)")
     # The run's own config through the training's builders: the same env, agent and rule.
     try:

@@ -11,6 +11,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from goalladder.runs import write_text_atomic
+
+
+def _step(line: str) -> float:
+    """A log line's step; a line a crash cut short reads as past any checkpoint."""
+    try:
+        return float(json.loads(line)["step"])
+    except (ValueError, KeyError, TypeError):
+        return math.inf
+
 
 def _scalar(value: Any) -> float:
     return float(value.item() if hasattr(value, "item") else value)
@@ -29,12 +39,9 @@ class MetricsLogger:
     ) -> None:
         self.path = run_dir / "metrics.jsonl"
         if resume_step and self.path.exists():
-            kept = [
-                line
-                for line in self.path.read_text().splitlines()
-                if line.strip() and json.loads(line).get("step", 0) <= resume_step
-            ]
-            self.path.write_text("".join(line + "\n" for line in kept))
+            lines = self.path.read_text().splitlines()
+            kept = [line for line in lines if _step(line) <= resume_step]
+            write_text_atomic(self.path, "".join(line + "\n" for line in kept))
         elif not resume_step:
             self.path.unlink(missing_ok=True)
         self._file = open(self.path, "a", buffering=1)  # noqa: SIM115 - closed in close()

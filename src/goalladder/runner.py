@@ -22,6 +22,7 @@ from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import (
     clear_run,
+    has_checkpoint,
     load_checkpoint,
     lock_run_dir,
     prepare_run_dir,
@@ -98,7 +99,7 @@ def run_dir_of(cfg: TrainConfig) -> Path:
 def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
     """A checkpoint of a different run in the same directory is refused, not overwritten."""
     stored = run_dir / "config.json"
-    if cfg.fresh or not (run_dir / "checkpoint.pt").exists() or not stored.exists():
+    if cfg.fresh or not has_checkpoint(run_dir) or not stored.exists():
         return
     old = json.loads(stored.read_text())
     new = to_jsonable(cfg)

@@ -7,6 +7,7 @@ Layout of ``runs/<env>/<method>/seed<k>/``::
     metrics.jsonl      one JSON object per log line
     tb/                TensorBoard events
     checkpoint.pt      the latest checkpoint, replaced atomically
+    checkpoint.prev.pt the one before it, resumed from if the latest cannot be read
     frames.u8          the replay's frames, memory-mapped (image-reward methods)
     goals/             goal-buffer pictures and the rating plot (GoalLadder)
     vlm_queries.jsonl  the judge's query log (real VLM judges)
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import platform
 import subprocess
@@ -28,7 +30,10 @@ from typing import Any
 import numpy as np
 import torch
 
+logger = logging.getLogger(__name__)
+
 CHECKPOINT = "checkpoint.pt"
+PREVIOUS_CHECKPOINT = "checkpoint.prev.pt"
 POLICY = "policy.pt"  # the actor alone, tensors and ints only: loadable with weights_only=True
 PACKAGES = (
     "goalladder",
@@ -74,9 +79,19 @@ def to_jsonable(value: Any) -> Any:
 
 
 def write_json_atomic(path: Path, payload: Any) -> None:
+    write_text_atomic(path, json.dumps(to_jsonable(payload), indent=2, sort_keys=True) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """The whole new text or the old file, never half of either (a failed write leaves no
+    temporary file behind)."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(to_jsonable(payload), indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def git_commit() -> str | None:
@@ -122,14 +137,39 @@ def write_run_metadata(run_dir: Path, config: Any) -> None:
 
 def save_checkpoint(run_dir: Path, state: dict[str, Any], name: str = CHECKPOINT) -> None:
     """Write the checkpoint to a temporary file, fsync it, then rename over the old one:
-    a crash at any moment leaves either the previous checkpoint or the new one, whole."""
+    a crash at any moment leaves either the previous checkpoint or the new one, whole. The
+    run's checkpoint also keeps the one before it (a hard link, so never a moment without
+    a checkpoint.pt), to resume from should the latest be damaged later. A failed write
+    (full disk) removes its temporary file and raises OSError, the old files untouched."""
     path = run_dir / name
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as handle:
-        torch.save(state, handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as handle:
+            torch.save(state, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        if name == CHECKPOINT and path.exists():
+            keep = run_dir / (PREVIOUS_CHECKPOINT + ".tmp")
+            keep.unlink(missing_ok=True)
+            os.link(path, keep)
+            os.replace(keep, run_dir / PREVIOUS_CHECKPOINT)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def has_checkpoint(run_dir: Path) -> bool:
+    return (run_dir / CHECKPOINT).exists() or (run_dir / PREVIOUS_CHECKPOINT).exists()
+
+
+def last_checkpoint_step(run_dir: Path) -> int | None:
+    """The step of the checkpoint a rerun would resume from (None: none readable)."""
+    try:
+        state = load_checkpoint(run_dir, quiet=True)
+    except CheckpointError:
+        return None
+    return None if state is None else int(state["step"])
 
 
 _LOCKS: dict[Path, int] = {}  # run directory -> the open lock file this process holds
@@ -175,10 +215,34 @@ _SAFE_GLOBALS: list[Any] = [
 ]
 
 
-def load_checkpoint(run_dir: Path) -> dict[str, Any] | None:
-    path = run_dir / CHECKPOINT
-    if not path.exists():
+def load_checkpoint(run_dir: Path, *, quiet: bool = False) -> dict[str, Any] | None:
+    """The checkpoint a run resumes from: the latest, or, when that one is damaged
+    (truncated, overwritten), the previous one with a warning; None for a new run."""
+    latest, previous = run_dir / CHECKPOINT, run_dir / PREVIOUS_CHECKPOINT
+    if not latest.exists() and not previous.exists():
         return None
+    try:
+        return _read_checkpoint(latest)
+    except CheckpointError as error:
+        if not previous.exists():
+            raise
+        try:
+            state = _read_checkpoint(previous)
+        except CheckpointError:
+            raise error from None
+        if not quiet:
+            logger.warning(
+                "goalladder: warning: %s; using the previous one, %s (step %d)",
+                error,
+                previous.name,
+                state["step"],
+            )
+        return state
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise CheckpointError(f"{path} is missing")
     try:
         with torch.serialization.safe_globals(_SAFE_GLOBALS):
             state = torch.load(path, map_location="cpu", weights_only=True)
@@ -198,6 +262,7 @@ def clear_run(run_dir: Path) -> None:
     """``--fresh``: forget everything a previous run left in the directory."""
     for name in (
         CHECKPOINT,
+        PREVIOUS_CHECKPOINT,
         POLICY,
         "metrics.jsonl",
         "summary.json",

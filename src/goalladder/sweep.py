@@ -47,6 +47,7 @@ from typing import Any, Literal
 from tqdm import tqdm
 
 from goalladder.errors import ConfigError
+from goalladder.runs import has_checkpoint
 
 Status = Literal["done", "partial", "new"]
 
@@ -192,7 +193,7 @@ def run_status(run: RunSpec) -> Status:
             return "partial"
         if done >= wanted:
             return "done"
-    return "partial" if (run.run_dir / "checkpoint.pt").exists() else "new"
+    return "partial" if has_checkpoint(run.run_dir) else "new"
 
 
 def usable_cores() -> int:

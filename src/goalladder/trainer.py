@@ -24,12 +24,13 @@ import numpy as np
 import torch
 
 from goalladder.config import TrainConfig
+from goalladder.errors import RunHalted
 from goalladder.monitor import MetricsLogger, ProgressBar
 from goalladder.reward_source import RewardSource
 from goalladder.rl.pretrain import RunningStd, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
-from goalladder.runs import POLICY, save_checkpoint, write_json_atomic
+from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
 
 
 @dataclass
@@ -79,6 +80,18 @@ def render_frame(env: gym.Env) -> np.ndarray:
     frame = env.render()
     assert isinstance(frame, np.ndarray), "environments render rgb_array frames"
     return frame
+
+
+def _losses(metrics: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k.removeprefix("train/"): v for k, v in metrics.items() if k.endswith("_loss")}
+
+
+def _kept(step: int | None) -> str:
+    return (
+        "no checkpoint was written yet"
+        if step is None
+        else f"the checkpoint at step {step} is kept; fix the cause and rerun to resume"
+    )
 
 
 class _Timers:
@@ -131,6 +144,8 @@ class Trainer:
         self.pretrain_done = cfg.pretrain_steps == 0
         self._reference: torch.Tensor | None = None  # states the exploration bonus compares to
         self.timers = _Timers()
+        self.episode_metrics: dict[str, float] = {}  # the last finished episode's, as logged
+        self._checkpoint_due = False
         self._stop_requested = False
         self._pictures_seen: dict[str, int] = {}  # goal picture -> mtime last logged
         # One thread does all the training env's rendering (a GL context stays on one thread).
@@ -159,6 +174,7 @@ class Trainer:
             "wall_time_s": self.wall_time_s,
             "entropy_stats": vars(self.entropy_stats).copy(),
             "pretrain_done": self.pretrain_done,
+            "episode_metrics": dict(self.episode_metrics),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -176,17 +192,49 @@ class Trainer:
         self.wall_time_s = float(state["wall_time_s"])
         vars(self.entropy_stats).update(state["entropy_stats"])
         self.pretrain_done = bool(state["pretrain_done"])
+        self.episode_metrics = dict(state.get("episode_metrics", {}))
 
     def checkpoint(self) -> None:
+        """Write the checkpoint and the policy. A run whose networks went non-finite, or
+        whose directory cannot take the files (full disk, lost permission), stops here with
+        one line, and the last good checkpoint stays as it was."""
+        self._refuse_non_finite()
         with self.timers("checkpoint"):
-            save_checkpoint(self.run_dir, self.state_dict())
             policy = {
                 "actor": self.agent.actor.state_dict(),
                 "obs_dim": self.agent.obs_dim,
                 "act_dim": self.agent.act_dim,
                 "step": self.step,
             }
-            save_checkpoint(self.run_dir, policy, name=POLICY)
+            with self.halt_on_write_error("the checkpoint"):
+                save_checkpoint(self.run_dir, self.state_dict())
+                save_checkpoint(self.run_dir, policy, name=POLICY)
+
+    @contextmanager
+    def halt_on_write_error(self, what: str) -> Iterator[None]:
+        """A file the run cannot write (full disk, lost permission) stops it with one line."""
+        try:
+            yield
+        except OSError as error:
+            kept = last_checkpoint_step(self.run_dir)
+            raise RunHalted(
+                f"cannot write {what} in {self.run_dir}: {error.strerror or error}; {_kept(kept)}"
+            ) from None
+
+    def _refuse_non_finite(self, losses: dict[str, torch.Tensor] | None = None) -> None:
+        """Stop before a diverged update reaches a checkpoint (NaN or inf in a loss or in the
+        networks: nothing after it could learn)."""
+        bad = [name for name, value in (losses or {}).items() if not torch.isfinite(value).all()]
+        if not bad and losses is None:
+            nets = (self.agent.actor, self.agent.critic)
+            params = torch.cat([p.detach().flatten() for net in nets for p in net.parameters()])
+            bad = [] if bool(torch.isfinite(params).all()) else ["network weights"]
+        if bad:
+            kept = last_checkpoint_step(self.run_dir)
+            raise RunHalted(
+                f"training diverged at step {self.step} (non-finite {', '.join(bad)}); "
+                f"{_kept(kept)}"
+            )
 
     # -- the loop ---------------------------------------------------------------------------
     def _policy_action(self, obs: np.ndarray) -> np.ndarray:
@@ -250,7 +298,7 @@ class Trainer:
         last_log_time, last_log_step = time.perf_counter(), self.step
         run_start = time.perf_counter() - self.wall_time_s
         train_metrics: dict[str, torch.Tensor] = {}
-        episode_metrics: dict[str, float] = {}
+        halted = False
         try:
             while self.step < cfg.steps and not self._stop_requested:
                 # Collect one step with the current policy and store it.
@@ -299,7 +347,7 @@ class Trainer:
                     )
                     self.reward.on_episode_end(self.replay, indices)
                     success = max(hits) if self.success_rule == "max" else hits[-1]
-                    episode_metrics = {
+                    self.episode_metrics = {
                         "train/episode_return": episode_return,
                         "train/episode_success": success,
                         "train/episodes": self.episode + 1,
@@ -323,22 +371,32 @@ class Trainer:
                     steps = self.step - last_log_step
                     steps_per_s = steps / max(now - last_log_time, 1e-9)
                     last_log_time, last_log_step = now, self.step
-                    row = self._log_row(steps, steps_per_s, train_metrics, episode_metrics)
-                    logged = logger.log(self.step, row)
-                    self._log_new_pictures(logger)
+                    self._refuse_non_finite(_losses(train_metrics))
+                    row = self._log_row(steps, steps_per_s, train_metrics)
+                    with self.halt_on_write_error("metrics.jsonl"):
+                        logged = logger.log(self.step, row)
+                        self._log_new_pictures(logger)
                     bar.show(**{"sps": f"{steps_per_s:.0f}"})
                     if "vlm/queries" in logged:
                         bar.show(queries=int(logged["vlm/queries"]))
-                if self.step % cfg.checkpoint_every == 0:
+                # Checkpoints fall at the end of an episode, so a resume (which starts a new
+                # episode) continues exactly as the uninterrupted run would have.
+                self._checkpoint_due |= self.step % cfg.checkpoint_every == 0
+                if self._checkpoint_due and (terminated or truncated):
+                    self._checkpoint_due = False
                     self.wall_time_s = time.perf_counter() - run_start
                     self.checkpoint()
+        except RunHalted:
+            halted = True
+            raise
         finally:
             if self._render_worker is not None:
                 self._render_worker.shutdown(wait=True)
             restore_signals()
             self.wall_time_s = time.perf_counter() - run_start
             bar.close()
-            self.checkpoint()
+            if not halted:
+                self.checkpoint()
         return self.summary()
 
     def _log_new_pictures(self, logger: MetricsLogger) -> None:
@@ -369,14 +427,13 @@ class Trainer:
         steps: int,
         steps_per_s: float,
         train_metrics: dict[str, torch.Tensor],
-        episode_metrics: dict[str, float],
     ) -> dict[str, Any]:
         row: dict[str, Any] = {"time/steps_per_s": steps_per_s}
         if self.last_eval is not None:
             row["eval/success"] = self.last_eval.success
             row["eval/return"] = self.last_eval.episode_return
         row.update(train_metrics)  # tensors: the only host sync of the update path
-        row.update(episode_metrics)
+        row.update(self.episode_metrics)
         row.update(self.reward.metrics())
         row.update(self.timers.drain(steps))
         return row
@@ -395,4 +452,5 @@ class Trainer:
         }
 
     def write_summary(self) -> None:
-        write_json_atomic(self.run_dir / "summary.json", self.summary())
+        with self.halt_on_write_error("summary.json"):
+            write_json_atomic(self.run_dir / "summary.json", self.summary())

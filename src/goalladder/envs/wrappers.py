@@ -25,9 +25,7 @@ MAX_FRAME_SIZE = 512
 def check_frame_size(frame_size: int) -> None:
     """The one rule for frame sizes (renderers, the VAE's stride-2 layers, the command line):
     square frames whose side is a power of two in [32, 512]."""
-    if not (
-        MIN_FRAME_SIZE <= frame_size <= MAX_FRAME_SIZE and frame_size & (frame_size - 1) == 0
-    ):
+    if not (MIN_FRAME_SIZE <= frame_size <= MAX_FRAME_SIZE and frame_size & (frame_size - 1) == 0):
         raise ValueError(
             f"frame_size must be a power of two in [{MIN_FRAME_SIZE}, {MAX_FRAME_SIZE}], "
             f"got {frame_size}"

@@ -12,14 +12,32 @@ what fits in RAM and the rest stays on disk (200k frames of 256 px are 39 GB).
 
 from __future__ import annotations
 
+import errno
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 
 from goalladder.rl.sac import Batch
+
+
+def _reserve(path: Path, size: int) -> None:
+    """Make ``path`` at least ``size`` bytes with its blocks allocated now: a full disk is
+    then an OSError here, before any compute, rather than a SIGBUS when a memory-mapped
+    page is first written hours later."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        if os.fstat(fd).st_size < size:
+            try:
+                os.posix_fallocate(fd, 0, size)
+            except OSError as error:
+                if error.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                os.ftruncate(fd, size)  # a file system without fallocate: sparse, as before
+    finally:
+        os.close(fd)
 
 
 class FrameStore:
@@ -34,15 +52,10 @@ class FrameStore:
             self.frames: np.ndarray = np.zeros(shape, dtype=np.uint8)
         else:
             path.parent.mkdir(parents=True, exist_ok=True)
-            size = int(np.prod(shape))
-            mode: Literal["r+", "w+"] = "w+"
-            if path.exists():
-                # The frames of a run being resumed: never start the file over. A resumed
-                # run with more steps has a larger ring; grow the file (zeros at the end).
-                if path.stat().st_size < size:
-                    os.truncate(path, size)
-                mode = "r+"
-            self.frames = np.memmap(str(path), dtype=np.uint8, mode=mode, shape=shape)
+            # The frames of a run being resumed are kept (never start the file over); a
+            # resumed run with more steps has a larger ring, so the file grows.
+            _reserve(path, int(np.prod(shape)))
+            self.frames = np.memmap(str(path), dtype=np.uint8, mode="r+", shape=shape)
 
     def __setitem__(self, index: int, frame: np.ndarray) -> None:
         self.frames[index] = frame
