@@ -3,7 +3,6 @@
 import datetime
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -114,58 +113,6 @@ def test_same_seed_same_metrics(tmp_path):
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert set(summary) >= {"final_eval_success", "best_eval_success", "steps", "wall_time_s"}
     assert summary["steps"] == 300
-
-
-def test_sigkill_then_rerun_resumes_from_checkpoint(tmp_path):
-    run_dir = tmp_path / "run"
-    args = [
-        "train",
-        "--env",
-        "cartpole",
-        "--method",
-        "goalladder",
-        *DEBUG,
-        "--steps",
-        "1500",
-        "--checkpoint-every",
-        "200",
-        "--log-every",
-        "100",
-        "--run-dir",
-        str(run_dir),
-    ]
-    env = {**os.environ, "MUJOCO_GL": "egl"}
-    process = subprocess.Popen(
-        [*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env
-    )
-    checkpoint = run_dir / "checkpoint.pt"
-    deadline = time.time() + 120
-    killed_at = None
-    while time.time() < deadline and process.poll() is None:
-        if checkpoint.exists():
-            state = torch.load(checkpoint, weights_only=False)
-            if state["step"] >= 600:
-                process.send_signal(signal.SIGKILL)
-                killed_at = state
-                break
-        time.sleep(0.2)
-    process.wait(timeout=30)
-    assert killed_at is not None, "the run never reached a checkpoint at step >= 600"
-    assert process.returncode == -signal.SIGKILL
-    saved = torch.load(checkpoint, weights_only=False)  # the last complete checkpoint
-    assert saved["step"] % 200 == 0
-
-    result = run_cli(*args, timeout=180)
-    assert result.returncode == 0, result.stderr[-2000:]
-    final = torch.load(checkpoint, weights_only=False)
-    assert final["step"] == 1500
-    assert final["replay"]["total_added"] == 1500
-    n = saved["replay"]["total_added"]
-    for key in ("obs", "action", "next_obs", "env_reward", "progress"):
-        assert (final["replay"][key][:n] == saved["replay"][key][:n]).all(), key
-    steps = [row["step"] for row in read_rows(run_dir)]
-    assert steps == sorted(set(steps)) and steps[-1] == 1500  # no duplicated log lines
-    assert json.loads((run_dir / "summary.json").read_text())["steps"] == 1500
 
 
 def test_rerun_of_a_finished_run_does_no_more_steps_and_fresh_starts_over(tmp_path):

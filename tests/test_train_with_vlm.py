@@ -109,15 +109,9 @@ def summary_of(run_dir: Path) -> dict:
     return summary
 
 
-def test_threaded_judge_run_is_reproduced_by_a_rerun_and_by_kills_and_resumes(server, tmp_path):
+def test_threaded_judge_run_is_reproduced_by_a_rerun(server, tmp_path):
     """Answers applied at fixed steps: the same command again from scratch asks the same
-    queries (all from the cache), and a run killed and resumed ends where an uninterrupted
-    one does, having paid for each query once."""
-    import signal
-    import time
-
-    import torch
-
+    queries, all from the cache (kills and resumes: tests/test_chaos.py)."""
     extra = ("--steps", "1200", "--checkpoint-every", "200", "--seed", "3")
     whole = train(server, tmp_path / "whole", tmp_path / "cache_a", *extra)
     assert whole.returncode == 0, whole.stderr[-2000:]
@@ -125,44 +119,10 @@ def test_threaded_judge_run_is_reproduced_by_a_rerun_and_by_kills_and_resumes(se
     again = train(server, tmp_path / "again", tmp_path / "cache_a", *extra)
     assert again.returncode == 0 and server.requests == paid  # nothing new asked
     assert summary_of(tmp_path / "again")["reward"]["vlm/cached"] > 0
-
-    run_dir, cache = tmp_path / "killed", tmp_path / "cache_b"
-    before = server.requests
-    for kill_at in (400, 800):
-        command = [sys.executable, "-m", "goalladder.cli", "train", "--env", "cartpole",
-                   "--preset", "debug", "--no-progress-bar", "--judge", "openai",
-                   "--base-url", server.url, "--model", "pixel-rule", "--judge.api-key-env",
-                   "GOALLADDER_TEST_KEY", "--judge.cache-dir", str(cache), "--run-dir",
-                   str(run_dir), *extra]  # fmt: skip
-        env = {**os.environ, "GOALLADDER_TEST_KEY": SECRET}
-        process = subprocess.Popen(
-            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env
-        )
-        deadline = time.time() + 120
-        while time.time() < deadline and process.poll() is None:
-            checkpoint = run_dir / "checkpoint.pt"
-            if (
-                checkpoint.exists()
-                and torch.load(checkpoint, weights_only=False)["step"] >= kill_at
-            ):
-                process.send_signal(signal.SIGKILL)
-                break
-            time.sleep(0.05)
-        process.wait(timeout=30)
-    resumed = train(server, run_dir, cache, *extra)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert summary_of(tmp_path / "again")["reward"]["vlm/queries"] == 0  # another run paid
     assert (
-        summary_of(run_dir)["final_eval_return"]
+        summary_of(tmp_path / "again")["final_eval_return"]
         == summary_of(tmp_path / "whole")["final_eval_return"]
-    )
-    assert (
-        summary_of(run_dir)["reward"]["goals/top_rating"]
-        == summary_of(tmp_path / "whole")["reward"]["goals/top_rating"]
-    )
-    assert server.requests - before == paid  # each query paid for once
-    assert (
-        summary_of(run_dir)["reward"]["vlm/queries"]
-        == summary_of(tmp_path / "whole")["reward"]["vlm/queries"]
     )
 
 

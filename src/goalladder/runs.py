@@ -23,6 +23,7 @@ import os
 import platform
 import subprocess
 import sys
+import uuid
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ logger = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.pt"
 PREVIOUS_CHECKPOINT = "checkpoint.prev.pt"
+RUN_ID = "run_id"  # who paid: the answer cache credits a resumed run with its own answers
 POLICY = "policy.pt"  # the actor alone, tensors and ints only: loadable with weights_only=True
 PACKAGES = (
     "goalladder",
@@ -92,6 +94,22 @@ def write_text_atomic(path: Path, text: str) -> None:
     except OSError:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def run_id(run_dir: Path) -> str:
+    """The run's id, made when the run starts (and anew by ``--fresh``), kept in RUN_DIR."""
+    path = run_dir / RUN_ID
+    if not path.exists():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{RUN_ID}.{os.getpid()}.tmp")
+        tmp.write_text(uuid.uuid4().hex)
+        try:
+            os.link(tmp, path)  # the first writer wins; a racing one reads its id
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink(missing_ok=True)
+    return path.read_text().strip()
 
 
 def git_commit() -> str | None:
@@ -264,6 +282,7 @@ def clear_run(run_dir: Path) -> None:
         CHECKPOINT,
         PREVIOUS_CHECKPOINT,
         POLICY,
+        RUN_ID,
         "metrics.jsonl",
         "summary.json",
         "frames.u8",

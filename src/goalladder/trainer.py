@@ -8,6 +8,7 @@ this same loop; they differ only in the reward source.
 
 from __future__ import annotations
 
+import errno
 import signal
 import time
 from collections import defaultdict
@@ -80,6 +81,10 @@ def render_frame(env: gym.Env) -> np.ndarray:
     frame = env.render()
     assert isinstance(frame, np.ndarray), "environments render rgb_array frames"
     return frame
+
+
+# What a run directory that cannot take more files fails with.
+_DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
 
 
 def _losses(metrics: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -389,6 +394,15 @@ class Trainer:
         except RunHalted:
             halted = True
             raise
+        except OSError as error:
+            if error.errno not in _DISK_ERRORS:
+                raise
+            halted = True  # e.g. a goal picture the full disk could not take
+            where = error.filename or self.run_dir
+            raise RunHalted(
+                f"cannot write {where}: {error.strerror}; "
+                f"{_kept(last_checkpoint_step(self.run_dir))}"
+            ) from None
         finally:
             if self._render_worker is not None:
                 self._render_worker.shutdown(wait=True)

@@ -16,7 +16,12 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 from goalladder.judges.base import Judge
-from goalladder.judges.config import DEFAULT_KEY_ENVS, LOCAL_PLACEHOLDER_KEY, JudgeConfig
+from goalladder.judges.config import (
+    DEFAULT_KEY_ENVS,
+    LOCAL_PLACEHOLDER_KEY,
+    JudgeConfig,
+    estimate_cost_usd,
+)
 from goalladder.judges.errors import JudgeSetupError, ProviderFailure
 from goalladder.judges.pool import JudgePool
 from goalladder.judges.provider import ProviderJudge
@@ -29,6 +34,7 @@ from goalladder.judges.wrappers import (
     SwapDebiasJudge,
     default_cache_dir,
 )
+from goalladder.runs import run_id
 
 CACHE_FILE_NAME = "vlm_cache.sqlite"
 PROBE_TIMEOUT_S = 15.0
@@ -131,7 +137,7 @@ def _setup_message(config: JudgeConfig, failure: ProviderFailure) -> str:
 def build_judge(
     config: JudgeConfig, *, run_dir: Path | None, seed: int, cache_dir: Path | None = None
 ) -> Judge:
-    """The judge with its wrappers, outermost first: swap-debias, query log, cache, budget,
+    """The judge with its wrappers, outermost first: swap-debias, query log, budget, cache,
     retries, rate limit, provider."""
     if config.kind == "simulated":
         from goalladder.judges.simulated import SimulatedTeacher
@@ -148,10 +154,11 @@ def build_judge(
             max_delay_s=config.retry_max_delay_s,
             seed=seed,
         )
-        judge = _with_budget(judge, config)
         if config.cache:
             folder = cache_dir or config.cache_dir or default_cache_dir()
-            judge = CachingJudge(judge, Path(folder) / CACHE_FILE_NAME)
+            payer = run_id(Path(run_dir)) if run_dir is not None else None
+            judge = CachingJudge(judge, Path(folder) / CACHE_FILE_NAME, payer=payer)
+        judge = _with_budget(judge, config)
         if run_dir is not None:
             judge = QueryLogJudge(judge, Path(run_dir) / QUERY_LOG_NAME)
     if config.swap_debias:
@@ -159,10 +166,22 @@ def build_judge(
     return judge
 
 
+# What a comparison is reserved at before its first answer shows the real price: two
+# images of up to 384 px and the prompt in, a full answer out.
+_RESERVED_INPUT_TOKENS = 1500
+
+
 def _with_budget(judge: Judge, config: JudgeConfig) -> Judge:
     if config.max_queries is None and config.max_cost_usd is None:
         return judge
-    return BudgetJudge(judge, max_queries=config.max_queries, max_cost_usd=config.max_cost_usd)
+    price = config.price_usd_per_mtok() if config.kind != "simulated" else None
+    reserve = estimate_cost_usd(price, _RESERVED_INPUT_TOKENS, config.max_output_tokens)
+    return BudgetJudge(
+        judge,
+        max_queries=config.max_queries,
+        max_cost_usd=config.max_cost_usd,
+        reserve_usd=reserve,
+    )
 
 
 def build_judge_pool(

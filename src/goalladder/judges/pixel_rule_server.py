@@ -27,6 +27,7 @@ import base64
 import json
 import random
 import re
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -90,6 +91,13 @@ def request_images(body: dict[str, Any]) -> list[np.ndarray]:
     return images
 
 
+class _QuietServer(ThreadingHTTPServer):
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        # A client that went away mid-request (killed, timed out) is not the server's fault.
+        if not isinstance(sys.exc_info()[1], ConnectionError):
+            super().handle_error(request, client_address)
+
+
 class PixelRuleServer:
     """The server in a background thread; ``url`` is its ``.../v1`` base URL."""
 
@@ -111,7 +119,7 @@ class PixelRuleServer:
         self._rng = random.Random(seed)
         self._mistake_rate = mistake_rate
         self._lock = threading.Lock()
-        self._server = ThreadingHTTPServer((host, port), _handler(self))
+        self._server = _QuietServer((host, port), _handler(self))
         self._server.daemon_threads = True
         self._thread: threading.Thread | None = None
 

@@ -4,6 +4,10 @@ The trainer ``submit``s queries with a tag (what the answer is for) and ``poll``
 ones between environment steps; ``wait_all`` drains at the end of a run. With
 ``max_concurrency=0`` every query runs inline in ``submit`` (no threads): the simulated teacher
 answers in microseconds. A judge that raises is answered NO_DECISION, so training goes on.
+
+The counters (``stats``) count an answer when the run receives it from ``poll`` or
+``wait_all``, not when the provider sends it: a run that collects answers at fixed steps then
+logs the same counters at every step however fast the network was.
 """
 
 from __future__ import annotations
@@ -58,12 +62,15 @@ class JudgePool:
         self._tickets = itertools.count()
         self._finished: list[Result] = []
         self._counters = dict.fromkeys(_COUNTERS, 0.0)
+        self._submitted = 0
         self._closed = False
 
     def submit(self, query: Query, tag: object = None) -> None:
         """Queue ``query``; its answer comes back from :meth:`poll` with ``tag``."""
         if self._closed:
             raise RuntimeError("JudgePool is closed")
+        with self._lock:
+            self._submitted += 1
         if self._executor is None:
             self._finish(tag, query, self._run(query))
             return
@@ -79,6 +86,8 @@ class JudgePool:
         """Answers finished since the last poll (never blocks)."""
         with self._lock:
             finished, self._finished = self._finished, []
+            for _, _, answer in finished:
+                self._count(answer)
         return finished
 
     def wait_all(self, timeout: float | None = None) -> list[Result]:
@@ -102,7 +111,7 @@ class JudgePool:
     def stats(self) -> dict[str, float]:
         with self._lock:
             stats = dict(self._counters)
-            stats["pending"] = float(len(self._pending))
+            stats["pending"] = float(self._submitted - self._counters["answers"])
         stats["budget_exhausted"] = float(self.budget_exhausted)
         return stats
 
@@ -128,6 +137,7 @@ class JudgePool:
             if isinstance(counters, dict):
                 for key in _COUNTERS:
                     self._counters[key] = float(counters.get(key, 0.0))
+            self._submitted = int(self._counters["answers"])  # a checkpoint waits for all
         saved = state.get("judges", [])
         links = [
             link
@@ -171,7 +181,6 @@ class JudgePool:
         with self._lock:
             if ticket is not None:
                 self._pending.pop(ticket, None)
-            self._count(answer)
             self._finished.append((tag, query, answer))
 
     def _count(self, answer: Answer) -> None:

@@ -149,17 +149,31 @@ class RetryingJudge:
 
 class BudgetJudge:
     """Stops provider queries once ``max_queries`` or ``max_cost_usd`` is spent: later answers
-    are NO_DECISION with error "budget exhausted" and count as no query. With queries in
-    flight the cost may overshoot by what they cost; the query count never does."""
+    are NO_DECISION with error "budget exhausted" and count as no query.
+
+    It wraps the cache, so it sees every answer and charges what each cost this run: nothing
+    for an answer another run paid, and, after a resume, the stored price of an answer this
+    run paid before it was killed (the checkpoint's budget did not have it yet). A query is
+    reserved before it is sent, one query and ``reserve_usd`` (at least the dearest answer so
+    far), so queries in flight cannot overshoot the budget together; the reservation is
+    replaced by the answer's price when it comes."""
 
     def __init__(
-        self, inner: Judge, *, max_queries: int | None = None, max_cost_usd: float | None = None
+        self,
+        inner: Judge,
+        *,
+        max_queries: int | None = None,
+        max_cost_usd: float | None = None,
+        reserve_usd: float = 0.0,
     ) -> None:
         self.inner = inner
         self.max_queries = max_queries
         self.max_cost_usd = max_cost_usd
+        self.reserve_usd = reserve_usd
         self.queries = 0
         self.cost_usd = 0.0
+        self._reserved_queries = 0
+        self._reserved_usd = 0.0
         self._lock = threading.Lock()
 
     @property
@@ -176,24 +190,47 @@ class BudgetJudge:
         over_cost = self.max_cost_usd is not None and self.cost_usd >= self.max_cost_usd
         return over_queries or over_cost
 
+    def _affords(self, reserve_usd: float) -> bool:
+        """Whether one more query fits beside those in flight."""
+        if self._spent():
+            return False
+        queries = self.queries + self._reserved_queries + 1
+        cost = self.cost_usd + self._reserved_usd + reserve_usd
+        fits_queries = self.max_queries is None or queries <= self.max_queries
+        return fits_queries and (self.max_cost_usd is None or cost <= self.max_cost_usd)
+
     def judge(self, query: Query) -> Answer:
         with self._lock:
-            if self._spent():
+            reserve = self.reserve_usd
+            if not self._affords(reserve):
                 return budget_exhausted_answer()
-            self.queries += 1
-        answer = self.inner.judge(query)
+            self._reserved_queries += 1
+            self._reserved_usd += reserve
+        try:
+            answer = self.inner.judge(query)
+        finally:
+            with self._lock:
+                self._reserved_queries -= 1
+                self._reserved_usd -= reserve
         with self._lock:
+            self.queries += provider_queries(answer)
             self.cost_usd += answer.cost_usd
+            self.reserve_usd = max(self.reserve_usd, answer.cost_usd)
         return answer
 
     def state_dict(self) -> dict[str, float]:
         with self._lock:
-            return {"queries": float(self.queries), "cost_usd": self.cost_usd}
+            return {
+                "queries": float(self.queries),
+                "cost_usd": self.cost_usd,
+                "reserve_usd": self.reserve_usd,
+            }
 
     def load_state_dict(self, state: dict[str, float]) -> None:
         with self._lock:
             self.queries = int(state.get("queries", 0))
             self.cost_usd = float(state.get("cost_usd", 0.0))
+            self.reserve_usd = max(self.reserve_usd, float(state.get("reserve_usd", 0.0)))
 
     def close(self) -> None:
         self.inner.close()
@@ -222,7 +259,7 @@ def answer_cache_key(identity: str, query: Query) -> str:
 _SCHEMA = """CREATE TABLE IF NOT EXISTS answers (
     key TEXT PRIMARY KEY, judge TEXT NOT NULL, verdict INTEGER NOT NULL, raw TEXT NOT NULL,
     error TEXT, input_tokens INTEGER NOT NULL, output_tokens INTEGER NOT NULL,
-    cost_usd REAL NOT NULL, created REAL NOT NULL)"""
+    cost_usd REAL NOT NULL, created REAL NOT NULL, payer TEXT)"""
 
 
 def occurrence_key(key: str, occurrence: int) -> str:
@@ -240,9 +277,14 @@ class CachingJudge:
     same candidates again and again, and each asking must be fresh evidence (a replayed
     answer would count one mistake over and over in the ELO ratings); a rerun or a resume
     asks the same sequence, so it pays nothing for what was already asked. The occurrence
-    counts are part of the run's checkpoint (``state_dict``)."""
+    counts are part of the run's checkpoint (``state_dict``).
 
-    def __init__(self, inner: Judge, path: Path) -> None:
+    Each entry records the run that paid for it (``payer``, the run directory's id). A hit
+    on an entry another run paid is free (no query, no cost); a hit on one this run paid
+    before a crash replays that query with its tokens and price (``queries`` 1), so the
+    run's counters and budget count each query it paid once, resumed or not."""
+
+    def __init__(self, inner: Judge, path: Path, payer: str | None = None) -> None:
         self.inner = inner
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -251,7 +293,11 @@ class CachingJudge:
         self._db = sqlite3.connect(self.path, check_same_thread=False, timeout=30.0)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute(_SCHEMA)
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(answers)")}
+        if "payer" not in columns:  # a cache from before entries recorded their payer
+            self._db.execute("ALTER TABLE answers ADD COLUMN payer TEXT")
         self._db.commit()
+        self.payer = payer
         self._asked: dict[str, int] = {}  # plain key -> times asked in this run
 
     @property
@@ -275,12 +321,25 @@ class CachingJudge:
     def _lookup(self, key: str) -> Answer | None:
         with self._lock:
             row = self._db.execute(
-                "SELECT verdict, raw, error FROM answers WHERE key = ?", (key,)
+                "SELECT verdict, raw, error, input_tokens, output_tokens, cost_usd, payer "
+                "FROM answers WHERE key = ?",
+                (key,),
             ).fetchone()
         if row is None:
             return None
-        verdict, raw, error = row
-        return Answer(Verdict(verdict), raw=raw, cached=True, error=error, extra={"queries": 0})
+        verdict, raw, error, input_tokens, output_tokens, cost_usd, payer = row
+        if self.payer is None or payer != self.payer:
+            return Answer(Verdict(verdict), raw=raw, cached=True, error=error, extra={"queries": 0})
+        return Answer(
+            Verdict(verdict),
+            raw=raw,
+            cached=True,
+            error=error,
+            input_tokens=input_tokens,
+            output_tokens=output_tokens,
+            cost_usd=cost_usd,
+            extra={"queries": 1, "replayed": True},
+        )
 
     def _store(self, key: str, answer: Answer) -> None:
         row = (
@@ -293,9 +352,10 @@ class CachingJudge:
             answer.output_tokens,
             answer.cost_usd,
             time.time(),
+            self.payer,
         )
         with self._lock:
-            self._db.execute("INSERT OR REPLACE INTO answers VALUES (?,?,?,?,?,?,?,?,?)", row)
+            self._db.execute("INSERT OR REPLACE INTO answers VALUES (?,?,?,?,?,?,?,?,?,?)", row)
             self._db.commit()
 
     def state_dict(self) -> dict[str, object]:

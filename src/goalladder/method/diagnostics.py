@@ -73,10 +73,10 @@ class RelabelDiagnostics:
         return dict(self.latest)
 
     def state_dict(self) -> dict[str, Any]:
-        return {}
+        return {"latest": dict(self.latest)}  # logged until the next relabel, resumed too
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        pass
+        self.latest = {k: float(v) for k, v in state.get("latest", {}).items()}
 
 
 class GoalPictures:

@@ -70,10 +70,9 @@ class FeedbackSession:
 
     def apply_answers(self, step: int) -> None:
         """Apply the answers that have arrived (inline pool; never blocks). A deferred
-        session keeps them for the next session instead."""
-        if self.deferred:
-            self._held.extend(self.pool.poll())
-        else:
+        session collects them at the next session instead (``settle``), so what the run has
+        received, and counts, at any step does not depend on the network's timing."""
+        if not self.deferred:
             self._apply(self.pool.poll(), step)
 
     def settle(self) -> None:

@@ -1,0 +1,192 @@
+"""Fault injection: a ``goalladder`` command with one crash planted at a chosen moment, as the
+OOM killer, a pulled plug or a full disk would strike. The chaos harness
+(``benchmarks/chaos.py``, ``tests/test_chaos.py``) kills a run this way again and again and
+checks that the reruns end exactly where an uninterrupted run does::
+
+    python -m goalladder.faults kill:checkpoint:2 -- train --env cartpole --preset debug ...
+
+A plan is ``WHAT:WHERE:N`` (the N-th such moment since the process started):
+
+- ``kill:checkpoint:N`` SIGKILL half-way through writing the N-th checkpoint
+- ``kill:log:N``        SIGKILL half-way through writing the N-th metrics line
+- ``kill:judge:N``      SIGKILL once the N-th judge answer is paid for (cached, logged), before
+  the run has used it
+- ``kill:relabel:N``    SIGKILL inside the N-th relabelling of the replay
+- ``kill:eval:N``       SIGKILL inside the N-th evaluation, half of its episodes run
+- ``kill:time:S``       SIGKILL S seconds after the start (S may be fractional)
+- ``enospc:checkpoint:N`` the N-th checkpoint write fails half-way with "No space left on
+  device", as a full disk fails it
+
+Nothing here is imported by training; the hooks replace functions in this process only.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+WHERE = ("checkpoint", "log", "judge", "relabel", "eval", "time")
+
+
+@dataclass(frozen=True)
+class Plan:
+    what: str  # "kill" or "enospc"
+    where: str
+    at: float  # the N-th moment, or seconds for "time"
+
+    @classmethod
+    def parse(cls, text: str) -> Plan:
+        what, _, rest = text.partition(":")
+        where, _, at = rest.partition(":")
+        if what not in ("kill", "enospc") or where not in WHERE:
+            raise ValueError(f"bad fault plan {text!r}: WHAT:WHERE:N, WHERE one of {WHERE}")
+        if what == "enospc" and where != "checkpoint":
+            raise ValueError("enospc is planted in checkpoint writes only")
+        return cls(what, where, float(at))
+
+    def __str__(self) -> str:
+        at = f"{self.at:g}"
+        return f"{self.what}:{self.where}:{at}"
+
+
+def _die() -> None:
+    sys.stderr.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+class _Counter:
+    def __init__(self, at: float) -> None:
+        self.at, self.seen, self._lock = int(at), 0, threading.Lock()
+
+    def hit(self) -> bool:
+        with self._lock:
+            self.seen += 1
+            return self.seen == self.at
+
+
+def install(plan: Plan) -> None:
+    """Plant ``plan`` in this process (before the command runs)."""
+    if plan.where == "time":
+        timer = threading.Timer(plan.at, _die)
+        timer.daemon = True
+        timer.start()
+        return
+    counter = _Counter(plan.at)
+    if plan.where == "checkpoint":
+        _plant_in_checkpoint_writes(counter, plan.what)
+    elif plan.where == "log":
+        _plant_in_metrics_lines(counter)
+    elif plan.where == "judge":
+        _plant_in_judge_answers(counter)
+    elif plan.where == "relabel":
+        _plant_in_relabels(counter)
+    elif plan.where == "eval":
+        _plant_in_evaluations(counter)
+
+
+def _plant_in_checkpoint_writes(counter: _Counter, what: str) -> None:
+    import io
+
+    import torch
+
+    original = torch.save
+
+    def save(obj: Any, f: Any, *args: Any, **kwargs: Any) -> None:
+        # The run's checkpoint (the policy file has no replay), written through a handle.
+        if isinstance(obj, dict) and "replay" in obj and hasattr(f, "write") and counter.hit():
+            buffer = io.BytesIO()
+            original(obj, buffer, *args, **kwargs)
+            data = buffer.getvalue()
+            f.write(data[: len(data) // 2])
+            f.flush()
+            if what == "kill":
+                _die()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        original(obj, f, *args, **kwargs)
+
+    torch.save = save
+
+
+def _plant_in_metrics_lines(counter: _Counter) -> None:
+    import json
+
+    from goalladder.monitor import MetricsLogger
+
+    original = MetricsLogger.log
+
+    def log(self: MetricsLogger, step: int, metrics: dict[str, Any]) -> dict[str, float]:
+        if counter.hit():
+            line = json.dumps({"step": step, **{k: str(v) for k, v in metrics.items()}})
+            self._file.write(line[: len(line) // 2])
+            self._file.flush()
+            _die()
+        return original(self, step, metrics)
+
+    MetricsLogger.log = log  # type: ignore[method-assign]
+
+
+def _plant_in_judge_answers(counter: _Counter) -> None:
+    from goalladder.judges.pool import JudgePool
+
+    original = JudgePool._run
+
+    def run(self: JudgePool, query: Any) -> Any:
+        answer = original(self, query)
+        if counter.hit():
+            _die()
+        return answer
+
+    JudgePool._run = run  # type: ignore[method-assign]
+
+
+def _plant_in_relabels(counter: _Counter) -> None:
+    from goalladder.rl.replay import ReplayBuffer
+
+    original = ReplayBuffer.set_rewards
+
+    def set_rewards(self: ReplayBuffer, rewards: Any) -> None:
+        if counter.hit():
+            _die()
+        original(self, rewards)
+
+    ReplayBuffer.set_rewards = set_rewards  # type: ignore[method-assign]
+
+
+def _plant_in_evaluations(counter: _Counter) -> None:
+    import goalladder.trainer as trainer
+
+    original: Callable[..., Any] = trainer.evaluate
+
+    def evaluate(agent: Any, env: Any, episodes: int, **kwargs: Any) -> Any:
+        if counter.hit():
+            original(agent, env, max(1, episodes // 2), **kwargs)
+            _die()
+        return original(agent, env, episodes, **kwargs)
+
+    trainer.evaluate = evaluate
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if "--" not in argv or argv.index("--") != 1:
+        print("usage: python -m goalladder.faults PLAN -- COMMAND [ARGS]", file=sys.stderr)
+        return 2
+    try:
+        plan = Plan.parse(argv[0])
+    except ValueError as error:
+        print(f"goalladder.faults: error: {error}", file=sys.stderr)
+        return 2
+    install(plan)
+    from goalladder.cli import main as cli_main
+
+    return cli_main(argv[2:])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,41 @@
+"""The chaos harness as a user runs it (benchmarks/chaos.py): a debug-preset GoalLadder run
+killed with kill -9 in a checkpoint write, a metrics line, a judge answer, a relabel, an
+evaluation and at a random time, rerun after each kill, ends exactly where the uninterrupted
+run ends: same summary, same metrics lines, same goal buffer, each query counted once, none
+paid again but those in flight at a kill (inline simulated teacher, and a threaded pool
+against a loopback OpenAI-format server).
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "chaos.py"
+
+
+@pytest.mark.parametrize(
+    ("judge", "plans"),
+    [
+        ("inline", ["kill:checkpoint:2", "kill:log:3", "kill:judge:4", "kill:relabel:1",
+                    "kill:eval:1", "kill:time:5"]),
+        ("openai", ["kill:judge:5", "kill:checkpoint:1", "kill:log:2"]),
+    ],
+)  # fmt: skip
+def test_kills_and_reruns_end_where_the_uninterrupted_run_ends(judge, plans, tmp_path):
+    out = tmp_path / "chaos.json"
+    command = [sys.executable, str(SCRIPT), "--steps", "1000", "--judge", judge, "--seed", "1",
+               "--out", str(out), "--plans", *plans]  # fmt: skip
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
+    figures = json.loads(out.read_text())
+    assert result.returncode == 0, result.stdout + result.stderr[-3000:]
+    assert figures["kills_delivered"] == len(plans) and not figures["failures"]
+    assert all(figures["checks"].values()), figures["checks"]
+    assert figures["survived_with_nothing_lost"] == len(plans)
+    if judge == "openai":  # only requests in flight at a kill are paid again
+        requests = figures["requests"]
+        assert requests["uninterrupted"] > 0 and 0 <= requests["repaid"] <= 4 * len(plans)
