@@ -40,13 +40,15 @@ class Recorded:
 
 
 class LoopbackServer:
-    """``post(*replies)`` queues generation replies (the last one repeats); ``get`` answers
-    every GET. ``requests`` lists what arrived, ``posts`` the POSTs only."""
+    """``post(*replies)`` queues generation replies (the last one repeats); ``gets`` queues
+    GET replies, then ``get`` answers every GET. ``requests`` lists what arrived, ``posts``
+    the POSTs only."""
 
     def __init__(self) -> None:
         self.requests: list[Recorded] = []
         self._posts: deque[Reply] = deque([Reply(500, {"error": {"message": "no script"}})])
         self.get: Reply = Reply(200, {})
+        self.gets: deque[Reply] = deque()
         self._lock = threading.Lock()
         server = self
 
@@ -104,6 +106,8 @@ class LoopbackServer:
         with self._lock:
             self.requests.append(request)
             if request.method != "POST":
+                if self.gets:  # a scripted sequence of GET replies first
+                    return self.gets.popleft()
                 return self.get
             return self._posts.popleft() if len(self._posts) > 1 else self._posts[0]
 

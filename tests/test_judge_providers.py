@@ -424,6 +424,22 @@ def test_probe_passes_on_a_served_model(provider, server) -> None:
     assert provider.key_sent(server.requests[0]) == SECRET
 
 
+def test_probe_retries_a_busy_endpoint(provider, server) -> None:
+    busy = Reply(429, provider.error(429, "slow down"), headers={"retry-after": "0.1"})
+    server.gets.extend([busy, Reply(503, provider.error(503, "overloaded"))])
+    server.get = Reply(200, provider.model_info(JudgeConfig(kind=provider.kind).resolved_model()))
+    probe_judge(config_for(provider, server))
+    assert [r.method for r in server.requests] == ["GET"] * 3
+
+
+def test_probe_gives_up_on_an_endpoint_busy_for_long(provider, server, monkeypatch) -> None:
+    monkeypatch.setattr("goalladder.judges.factory.PROBE_MAX_WAIT_S", 0.05)
+    server.get = Reply(503, provider.error(503, "overloaded"))
+    with pytest.raises(JudgeSetupError, match="probe failed") as error:
+        probe_judge(config_for(provider, server))
+    assert len(server.requests) == 4 and "\n" not in str(error.value)
+
+
 def test_probe_missing_key(provider, server, monkeypatch) -> None:
     for name in ("GEMINI_API_KEY", "GOOGLE_API_KEY", "OPENAI_API_KEY", "ANTHROPIC_API_KEY"):
         monkeypatch.delenv(name)

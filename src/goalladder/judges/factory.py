@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import time
 from dataclasses import replace
 from pathlib import Path
 from urllib.parse import urlparse
@@ -38,6 +39,8 @@ from goalladder.runs import run_id
 
 CACHE_FILE_NAME = "vlm_cache.sqlite"
 PROBE_TIMEOUT_S = 15.0
+PROBE_ATTEMPTS = 4  # a busy endpoint (429, 5xx) is asked again after 1, 2, 4 s (or retry-after)
+PROBE_MAX_WAIT_S = 10.0
 
 
 def validate_base_url(url: str) -> None:
@@ -113,9 +116,17 @@ def probe_judge(config: JudgeConfig) -> None:
         return
     judge = make_provider_judge(replace(config, timeout_s=min(config.timeout_s, PROBE_TIMEOUT_S)))
     try:
-        judge.probe()
-    except ProviderFailure as failure:
-        raise JudgeSetupError(_setup_message(config, failure)) from failure
+        for attempt in range(PROBE_ATTEMPTS):
+            try:
+                judge.probe()
+                return
+            except ProviderFailure as failure:
+                # A 429 or 5xx says the endpoint is there but busy: wait and ask again. A
+                # refused connection, a bad key or an unknown model is told at once.
+                busy = failure.retryable and failure.status is not None
+                if not busy or attempt == PROBE_ATTEMPTS - 1:
+                    raise JudgeSetupError(_setup_message(config, failure)) from failure
+                time.sleep(min(failure.retry_after_s or 2.0**attempt, PROBE_MAX_WAIT_S))
     finally:
         judge.close()
 

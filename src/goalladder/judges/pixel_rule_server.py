@@ -15,20 +15,30 @@ answers ``{"reasoning": ..., "answer": 1|2|0}`` by the rule:
 - ``random``: 1 or 2 at random. ``first`` / ``second``: always 1 / 2 (a fully position-biased
   judge, for trying swap-order debiasing).
 
-``--mistake-rate`` flips decided answers at random. The server answers to any model name and
-lists ``pixel-rule`` plus ``--model`` names (default: the openai judge's default model, so the
-start-up probe passes without ``--judge.model``). Usage counts are rough estimates.
+``--mistake-rate`` flips decided answers at random. ``--fault-rate`` makes that share of the
+chat requests fail the ways providers fail, drawn from ``--faults`` (default all of
+:data:`FAULTS`): a 429 storm (that request and the next few get 429 with ``retry-after``), a
+500 or a 503, a timeout (no answer for longer than any client waits), a slow answer (2 s), a
+truncated body, a garbage body with status 200, a dropped connection. ``faults_injected``
+counts them by kind; ``requests`` counts the answers actually judged.
+
+The server binds loopback only, answers to any model name and lists ``pixel-rule`` plus
+``--model`` names (default: the openai judge's default model, so the start-up probe passes
+without ``--judge.model``). Usage counts are rough estimates.
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
+import ipaddress
 import json
 import random
 import re
+import socket
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
@@ -37,6 +47,11 @@ import numpy as np
 
 from goalladder.judges.config import DEFAULT_MODELS
 from goalladder.judges.prompt import decode_png
+
+FAULTS = ("429", "500", "503", "timeout", "slow", "truncated", "garbage", "drop")
+_STORM = 4  # requests a 429 storm lasts
+_TIMEOUT_S = 30.0
+_SLOW_S = 2.0
 
 Rule = Callable[[np.ndarray, np.ndarray, random.Random], tuple[int, str]]
 
@@ -110,9 +125,20 @@ class PixelRuleServer:
         seed: int = 0,
         mistake_rate: float = 0.0,
         model_names: Sequence[str] = (DEFAULT_MODELS["openai"],),
+        fault_rate: float = 0.0,
+        faults: Sequence[str] = FAULTS,
     ) -> None:
         if rule not in RULES:
             raise ValueError(f"unknown rule {rule!r}; choose from {', '.join(RULES)}")
+        if not ipaddress.ip_address(socket.gethostbyname(host)).is_loopback:
+            raise ValueError(f"the pixel-rule server binds loopback only, not {host!r}")
+        unknown = set(faults) - set(FAULTS)
+        if unknown or not 0.0 <= fault_rate <= 1.0:
+            raise ValueError(f"faults must be among {', '.join(FAULTS)}, fault_rate in [0, 1]")
+        self.fault_rate, self.faults = fault_rate, tuple(faults)
+        self.faults_injected: dict[str, int] = dict.fromkeys(self.faults, 0)
+        self._storm_left = 0
+        self._fault_rng = random.Random(seed + 1)
         self.rule = rule
         self.models = ["pixel-rule", *model_names]
         self.requests = 0
@@ -142,6 +168,21 @@ class PixelRuleServer:
         if self._thread is not None:
             self._server.shutdown()
         self._server.server_close()
+
+    def next_fault(self) -> str | None:
+        """The fault this chat request gets (None: answer it)."""
+        with self._lock:
+            if self._storm_left > 0:
+                self._storm_left -= 1
+                self.faults_injected["429"] += 1
+                return "429"
+            if not self.faults or self._fault_rng.random() >= self.fault_rate:
+                return None
+            fault = self._fault_rng.choice(self.faults)
+            if fault == "429":
+                self._storm_left = _STORM - 1
+            self.faults_injected[fault] += 1
+            return fault
 
     def answer(self, body: dict[str, Any]) -> tuple[int, dict[str, Any]]:
         """(HTTP status, JSON body) for a chat-completions request."""
@@ -221,15 +262,46 @@ def _handler(server: PixelRuleServer) -> type[BaseHTTPRequestHandler]:
             if not self.path.rstrip("/").endswith("/chat/completions"):
                 self._send(404, _error(f"no route {self.path}"))
                 return
-            self._send(*server.answer(body))
+            fault = server.next_fault()
+            if fault is None or fault == "slow":
+                time.sleep(_SLOW_S if fault else 0.0)
+                self._send(*server.answer(body))
+            elif fault in ("429", "500", "503"):
+                retry = {"retry-after": "1"} if fault == "429" else {}
+                self._send(int(fault), _error(f"injected {fault}"), retry)
+            elif fault == "timeout":
+                time.sleep(_TIMEOUT_S)
+                self.close_connection = True
+            elif fault == "drop":
+                self.close_connection = True  # no status line at all
+            else:
+                payload = b"<html>upstream error" if fault == "garbage" else b'{"id": "chat'
+                self._send_raw(
+                    200, payload, declared=len(payload) * (2 if fault == "truncated" else 1)
+                )
 
-        def _send(self, status: int, body: dict[str, Any]) -> None:
-            payload = json.dumps(body).encode()
+        def _send(
+            self, status: int, body: dict[str, Any], headers: dict[str, str] | None = None
+        ) -> None:
+            self._send_raw(status, json.dumps(body).encode(), headers=headers)
+
+        def _send_raw(
+            self,
+            status: int,
+            payload: bytes,
+            *,
+            declared: int | None = None,
+            headers: dict[str, str] | None = None,
+        ) -> None:
             self.send_response(status)
             self.send_header("content-type", "application/json")
-            self.send_header("content-length", str(len(payload)))
+            self.send_header("content-length", str(len(payload) if declared is None else declared))
+            for name, value in (headers or {}).items():
+                self.send_header(name, value)
             self.end_headers()
             self.wfile.write(payload)
+            if declared is not None and declared != len(payload):
+                self.close_connection = True  # the body stops short of its length
 
         def log_message(self, *args: object) -> None:
             pass
@@ -244,19 +316,26 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--rule", choices=sorted(RULES), default="cartpole")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mistake-rate", type=float, default=0.0)
+    parser.add_argument("--fault-rate", type=float, default=0.0)
+    parser.add_argument("--faults", nargs="*", choices=FAULTS, default=list(FAULTS))
     parser.add_argument(
         "--model", action="append", default=None, help="model names to list (repeatable)"
     )
     args = parser.parse_args(argv)
     names = args.model or [DEFAULT_MODELS["openai"]]
-    server = PixelRuleServer(
-        args.rule,
-        host=args.host,
-        port=args.port,
-        seed=args.seed,
-        mistake_rate=args.mistake_rate,
-        model_names=names,
-    )
+    try:
+        server = PixelRuleServer(
+            args.rule,
+            host=args.host,
+            port=args.port,
+            seed=args.seed,
+            mistake_rate=args.mistake_rate,
+            model_names=names,
+            fault_rate=args.fault_rate,
+            faults=args.faults,
+        )
+    except (ValueError, OSError) as error:
+        parser.exit(2, f"pixel_rule_server: error: {error}\n")
     print(f"pixel-rule server ({args.rule}) on {server.url}", flush=True)
     try:
         server.serve_forever()
