@@ -1,5 +1,5 @@
 """Fault injection: a ``goalladder`` command with one crash planted at a chosen moment, as the
-OOM killer, a pulled plug or a full disk would strike. The chaos harness
+OOM killer or a pulled plug would strike, or a diverging update. The chaos harness
 (``benchmarks/chaos.py``, ``tests/test_chaos.py``) kills a run this way again and again and
 checks that the reruns end exactly where an uninterrupted run does::
 
@@ -14,15 +14,13 @@ A plan is ``WHAT:WHERE:N`` (the N-th such moment since the process started):
 - ``kill:relabel:N``    SIGKILL inside the N-th relabelling of the replay
 - ``kill:eval:N``       SIGKILL inside the N-th evaluation, half of its episodes run
 - ``kill:time:S``       SIGKILL S seconds after the start (S may be fractional)
-- ``enospc:checkpoint:N`` the N-th checkpoint write fails half-way with "No space left on
-  device", as a full disk fails it
+- ``nan:update:N``      the N-th SAC update diverges (its critic's weights become NaN)
 
 Nothing here is imported by training; the hooks replace functions in this process only.
 """
 
 from __future__ import annotations
 
-import errno
 import os
 import signal
 import sys
@@ -32,11 +30,12 @@ from dataclasses import dataclass
 from typing import Any
 
 WHERE = ("checkpoint", "log", "judge", "relabel", "eval", "time")
+_PLANTS = {"kill": WHERE, "nan": ("update",)}
 
 
 @dataclass(frozen=True)
 class Plan:
-    what: str  # "kill" or "enospc"
+    what: str  # "kill" or "nan"
     where: str
     at: float  # the N-th moment, or seconds for "time"
 
@@ -44,10 +43,9 @@ class Plan:
     def parse(cls, text: str) -> Plan:
         what, _, rest = text.partition(":")
         where, _, at = rest.partition(":")
-        if what not in ("kill", "enospc") or where not in WHERE:
-            raise ValueError(f"bad fault plan {text!r}: WHAT:WHERE:N, WHERE one of {WHERE}")
-        if what == "enospc" and where != "checkpoint":
-            raise ValueError("enospc is planted in checkpoint writes only")
+        if where not in _PLANTS.get(what, ()):
+            plans = "; ".join(f"{w}: {', '.join(places)}" for w, places in _PLANTS.items())
+            raise ValueError(f"bad fault plan {text!r}: WHAT:WHERE:N with WHAT:WHERE in {plans}")
         return cls(what, where, float(at))
 
     def __str__(self) -> str:
@@ -79,7 +77,7 @@ def install(plan: Plan) -> None:
         return
     counter = _Counter(plan.at)
     if plan.where == "checkpoint":
-        _plant_in_checkpoint_writes(counter, plan.what)
+        _plant_in_checkpoint_writes(counter)
     elif plan.where == "log":
         _plant_in_metrics_lines(counter)
     elif plan.where == "judge":
@@ -88,29 +86,30 @@ def install(plan: Plan) -> None:
         _plant_in_relabels(counter)
     elif plan.where == "eval":
         _plant_in_evaluations(counter)
+    elif plan.where == "update":
+        _plant_in_updates(counter)
 
 
-def _plant_in_checkpoint_writes(counter: _Counter, what: str) -> None:
+def _plant_in_checkpoint_writes(counter: _Counter) -> None:
     import io
 
     import torch
 
-    original = torch.save
+    import goalladder.trainer as trainer
+    from goalladder.runs import CHECKPOINT
 
-    def save(obj: Any, f: Any, *args: Any, **kwargs: Any) -> None:
-        # The run's checkpoint (the policy file has no replay), written through a handle.
-        if isinstance(obj, dict) and "replay" in obj and hasattr(f, "write") and counter.hit():
+    original = trainer.save_checkpoint
+
+    def save(run_dir: Any, state: dict[str, Any], name: str = CHECKPOINT) -> None:
+        if name == CHECKPOINT and counter.hit():
             buffer = io.BytesIO()
-            original(obj, buffer, *args, **kwargs)
+            torch.save(state, buffer)
             data = buffer.getvalue()
-            f.write(data[: len(data) // 2])
-            f.flush()
-            if what == "kill":
-                _die()
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        original(obj, f, *args, **kwargs)
+            (run_dir / f"{name}.tmp").write_bytes(data[: len(data) // 2])
+            _die()
+        original(run_dir, state, name)
 
-    torch.save = save
+    trainer.save_checkpoint = save
 
 
 def _plant_in_metrics_lines(counter: _Counter) -> None:
@@ -170,6 +169,23 @@ def _plant_in_evaluations(counter: _Counter) -> None:
         return original(agent, env, episodes, **kwargs)
 
     trainer.evaluate = evaluate
+
+
+def _plant_in_updates(counter: _Counter) -> None:
+    import torch
+
+    from goalladder.rl.sac import SAC
+
+    original = SAC.update
+
+    def update(self: SAC, batch: Any) -> Any:
+        if counter.hit():
+            with torch.no_grad():
+                for parameter in self.critic.parameters():
+                    parameter.fill_(float("nan"))
+        return original(self, batch)
+
+    SAC.update = update  # type: ignore[method-assign]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,7 @@ from goalladder.reward_source import Parts, RewardSource
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import (
+    RunDirError,
     clear_run,
     has_checkpoint,
     load_checkpoint,
@@ -216,7 +217,12 @@ def _train(cfg: TrainConfig, run_dir: Path) -> dict[str, Any]:
     if cfg.fresh:
         clear_run(run_dir)
     checkpoint = load_checkpoint(run_dir)
-    trainer = build_trainer(cfg, run_dir)
+    try:
+        trainer = build_trainer(cfg, run_dir)
+    except OSError as error:  # the frames file: reserved in full before any compute
+        raise RunDirError(
+            f"run directory {run_dir} has no room: {error.strerror or error}"
+        ) from None
     try:
         if checkpoint is not None:
             try:

@@ -17,6 +17,7 @@ Layout of ``runs/<env>/<method>/seed<k>/``::
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import logging
 import os
@@ -161,9 +162,11 @@ def save_checkpoint(run_dir: Path, state: dict[str, Any], name: str = CHECKPOINT
     (full disk) removes its temporary file and raises OSError, the old files untouched."""
     path = run_dir / name
     tmp = path.with_name(path.name + ".tmp")
+    buffer = io.BytesIO()
+    torch.save(state, buffer)  # in memory first: torch's writer hides a full disk's OSError
     try:
         with open(tmp, "wb") as handle:
-            torch.save(state, handle)
+            handle.write(buffer.getbuffer())
             handle.flush()
             os.fsync(handle.fileno())
         if name == CHECKPOINT and path.exists():

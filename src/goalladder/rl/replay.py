@@ -27,6 +27,7 @@ def _reserve(path: Path, size: int) -> None:
     """Make ``path`` at least ``size`` bytes with its blocks allocated now: a full disk is
     then an OSError here, before any compute, rather than a SIGBUS when a memory-mapped
     page is first written hours later."""
+    new = not path.exists()
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         if os.fstat(fd).st_size < size:
@@ -34,6 +35,8 @@ def _reserve(path: Path, size: int) -> None:
                 os.posix_fallocate(fd, 0, size)
             except OSError as error:
                 if error.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    if new:
+                        path.unlink(missing_ok=True)
                     raise
                 os.ftruncate(fd, size)  # a file system without fallocate: sparse, as before
     finally:
