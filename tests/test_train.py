@@ -23,42 +23,16 @@ def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, env=env)
 
 
-@pytest.mark.parametrize(
-    ("args", "message"),
-    [
-        (["train", "--env", "no-such-task"], "unknown env"),
-        (["train", "--env", "cartpole", "--instruction", " "], "instruction is empty"),
-        (["train", "--env", "cartpole", "--steps", "many"], "--steps"),
-        (["train", "--env", "cartpole", "--steps", "0"], "--steps must be positive"),
-        (["train", "--env", "cartpole", "--method", "telepathy"], "unknown method"),
-        (["train", "--env", "cartpole", "--sac.batch-size", "-1"], "batch-size"),
-        (["train", "--env", "cartpole", "--env.frame-size", "48"], "power of two"),
-        (
-            ["train", "--env", "cartpole", "--goalladder.encoder-frozen-after", "0"],
-            "encoder-frozen-after must be positive",
-        ),
-        (["train", "--env", "cartpole", "--exploration-bonus", "-1"], "exploration-bonus"),
-        (["train", "--env", "drawer-open", "--env.start-noise", "0.5"], "start-noise"),
-        (
-            ["train", "--env", "cartpole", "--goalladder.target-goals", "11"],
-            "cannot exceed --goalladder.buffer-capacity",
-        ),
-        (["train", "--env", "cartpole", "--no-such-flag", "1"], "Unrecognized"),
-        (["train", "--env", "cartpole", "--run-dir", "/proc/forbidden/run"], "not writable"),
-        (["frobnicate"], "unknown command"),
-        (["train", "--env", "cartpole", "--seed", "-1"], "--seed must be >= 0"),
-        (["train", "--env", "cartpole", "--judge.max-queries", "-1"], "max_queries must be"),
-        (["train", "--env", "cartpole", "--judge.max-cost-usd", "nan"], "max_cost_usd must be"),
-        (["train", "--env", "cartpole", "--goalladder.reward-gamma", "nan"], "reward-gamma"),
-    ],
-)
-def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
-    result = run_cli(*args, timeout=60)
-    assert result.returncode == 2, result.stderr
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, result.stderr
-    assert message in lines[0]
-    assert not Path("runs/no-such-task").exists()
+def test_bad_input_is_one_line_and_exit_2_writing_nothing(tmp_path):
+    """benchmarks/bad_inputs.py: every case of its table across train, eval, calibrate, sweep
+    and report ends with exit 2 and one line naming the problem, and writes nothing."""
+    out = tmp_path / "bad_inputs.md"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bad_inputs.py"
+    result = subprocess.run([sys.executable, str(script), "--out", str(out)],
+                            capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| ")][1:]
+    assert len(rows) >= 20 and all(row.endswith("| yes |") for row in rows)
 
 
 def test_envs_lists_the_seven_tasks(capsys):

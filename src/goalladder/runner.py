@@ -123,9 +123,11 @@ def prepare(cfg: TrainConfig) -> Path:
         from goalladder.judges.factory import probe_judge
 
         probe_judge(cfg.judge)
-    run_dir = prepare_run_dir(run_dir_of(cfg))
+    run_dir = run_dir_of(cfg)
+    check_resumable(run_dir, cfg)  # before the lock file: a refused directory gets nothing
+    prepare_run_dir(run_dir)
     lock_run_dir(run_dir)
-    check_resumable(run_dir, cfg)
+    check_resumable(run_dir, cfg)  # again under the lock, in case another trainer wrote it
     return run_dir
 
 
