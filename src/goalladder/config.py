@@ -7,6 +7,7 @@ the paper's settings); the command line then overrides any field (``--sac.batch-
 
 from __future__ import annotations
 
+import os
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -22,6 +23,11 @@ Preset = Literal["debug", "cpu", "paper"]
 PRESETS: tuple[Preset, ...] = ("debug", "cpu", "paper")
 GYM_TASKS = ("cartpole", "mountaincar")
 T = TypeVar("T")
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity, e.g. a container's share)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 @dataclass
@@ -249,7 +255,10 @@ def preset_config(env_name: str, method: str = "goalladder", preset: Preset = "c
             cfg.pretrain_steps = 9000
         cfg.eval_every = 2000 if env_name == "cartpole" else 5000
         cfg.checkpoint_every = 5000
-        cfg.torch_threads = 2
+        # From the machine, not fixed: its cores, up to 4 (the preset's small networks).
+        # Two runs side by side each keep their speed (threads wait passively; sweeps set
+        # cores / workers per run).
+        cfg.torch_threads = min(4, usable_cores())
         return cfg
     # debug: seconds, for trying the command line and for tests.
     cfg.sac = replace(paper_sac, hidden_dim=64, hidden_depth=2, batch_size=64)

@@ -46,6 +46,7 @@ from typing import Any, Literal
 
 from tqdm import tqdm
 
+from goalladder.config import usable_cores
 from goalladder.errors import ConfigError
 from goalladder.runs import has_checkpoint
 
@@ -194,10 +195,6 @@ def run_status(run: RunSpec) -> Status:
         if done >= wanted:
             return "done"
     return "partial" if has_checkpoint(run.run_dir) else "new"
-
-
-def usable_cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def train_command(run: RunSpec, torch_threads: int) -> list[str]:
