@@ -2,10 +2,14 @@
 
     python benchmarks/learning.py --env cartpole --methods oracle goalladder --seeds 0
     python benchmarks/learning.py --env mountaincar --methods oracle goalladder --steps 100000
+    python benchmarks/learning.py --env drawer-close --methods oracle --seeds 0 1 2 --workers 2
 
-Each run is an ordinary run directory under ``runs/bench/<env>/<method>/seed<k>`` (rerunning
-resumes), so every figure here can be inspected with TensorBoard or ``goalladder eval``.
-Extra arguments after ``--`` go to every run's configuration (``-- --sac.batch-size 128``).
+The grid (methods x seeds) is a `goalladder sweep` on the local pool: each run is an ordinary
+run directory under ``runs/bench/<env>/<method>/seed<k>`` (rerunning skips finished runs and
+resumes the others), so every figure here can be inspected with TensorBoard, ``goalladder
+eval`` or ``goalladder report runs/bench/<env>``. Extra arguments after ``--`` go to every
+run's configuration (``-- --sac.batch-size 128``); ``--workers N`` runs N at once, each with
+cores / N torch threads.
 """
 
 from __future__ import annotations
@@ -17,7 +21,6 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from goalladder.cli import train_config_from_argv
 from goalladder.methods import METHODS
 from goalladder.report.plots import (
     RunCurve,
@@ -27,7 +30,7 @@ from goalladder.report.plots import (
     read_metrics,
     run_curve,
 )
-from goalladder.runner import prepare, run_training
+from goalladder.sweep import Experiment, run_sweep
 
 
 def first_step_reaching(rows: list[dict], key: str, threshold: float) -> int | None:
@@ -78,6 +81,26 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
     }
 
 
+def flags_to_overrides(flags: list[str]) -> dict[str, Any]:
+    """["--env.frame-size", "128", "--fresh"] -> {"env.frame-size": "128", "fresh": True}."""
+    overrides: dict[str, Any] = {}
+    index = 0
+    while index < len(flags):
+        name = flags[index]
+        if not name.startswith("--"):
+            raise SystemExit(f"expected a --flag after '--', got {name!r}")
+        key, eq, value = name[2:].partition("=")
+        if eq:
+            overrides[key] = value
+        elif index + 1 < len(flags) and not flags[index + 1].startswith("--"):
+            overrides[key] = flags[index + 1]
+            index += 1
+        else:
+            overrides[key] = True
+        index += 1
+    return overrides
+
+
 def copy_goal_pictures(run_dir: Path, out: Path, stem: str) -> None:
     """The target over training and the ratings, beside the results (run directories are
     not kept in the repository)."""
@@ -107,51 +130,49 @@ def main() -> None:
         action="store_true",
         help="train nothing: refresh the task's rows from their run directories and redraw",
     )
+    parser.add_argument("--workers", type=int, default=1, help="runs at once")
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
 
+    experiment = Experiment(
+        name=f"learning-{args.env}",
+        runs_root=Path("runs/bench"),
+        tasks=[args.env],
+        methods=args.methods,
+        seeds=args.seeds,
+        preset=args.preset,
+        overrides={"steps": args.steps} if args.steps is not None else {},
+        variants=[(args.tag or None, flags_to_overrides(extra))],
+    )
+    runs = [] if args.redraw else experiment.runs()
+    if runs:
+        sweep = run_sweep(experiment, workers=args.workers)
+        if sweep.failed:
+            raise SystemExit(f"{len(sweep.failed)} runs failed (see each run's sweep.log)")
     results = []
-    for method in [] if args.redraw else args.methods:
-        label = f"{method}-{args.tag}" if args.tag else method
-        for seed in args.seeds:
-            run_dir = Path("runs/bench") / args.env / label / f"seed{seed}"
-            argv = [
-                "--env",
-                args.env,
-                "--method",
-                method,
-                "--preset",
-                args.preset,
-                "--seed",
-                str(seed),
-                "--run-dir",
-                str(run_dir),
-                *extra,
-            ]
-            if args.steps is not None:
-                argv += ["--steps", str(args.steps)]
-            cfg = train_config_from_argv(argv)
-            summary = run_training(cfg, prepare(cfg))
-            rows = read_metrics(run_dir)
-            last = rows[-1] if rows else {}
-            results.append(
-                {
-                    "env": args.env,
-                    "method": label,
-                    "seed": seed,
-                    **{
-                        k: summary[k]
-                        for k in ("final_eval_success", "best_eval_success", "steps", "wall_time_s")
-                    },
-                    "first_step_success_ge_threshold": first_step_reaching(
-                        rows, "eval/success", args.threshold
-                    ),
-                    "vlm_queries": last.get("vlm/queries"),
-                    "steps_per_s": summary["steps"] / max(summary["wall_time_s"], 1e-9),
-                    **eval_record(run_dir, args.threshold),
-                }
-            )
-            print(json.dumps({k: v for k, v in results[-1].items() if k != "config"}), flush=True)
+    for run in runs:
+        label = run.run_dir.parent.name
+        summary = json.loads((run.run_dir / "summary.json").read_text())
+        rows = read_metrics(run.run_dir)
+        last = rows[-1] if rows else {}
+        results.append(
+            {
+                "env": args.env,
+                "method": label,
+                "seed": run.seed,
+                **{
+                    k: summary[k]
+                    for k in ("final_eval_success", "best_eval_success", "steps", "wall_time_s")
+                },
+                "first_step_success_ge_threshold": first_step_reaching(
+                    rows, "eval/success", args.threshold
+                ),
+                "vlm_queries": last.get("vlm/queries"),
+                "steps_per_s": summary["steps"] / max(summary["wall_time_s"], 1e-9),
+                **eval_record(run.run_dir, args.threshold),
+            }
+        )
+        print(json.dumps({k: v for k, v in results[-1].items() if k != "config"}), flush=True)
 
     args.out.mkdir(parents=True, exist_ok=True)
     stem = f"learning_{args.env}"

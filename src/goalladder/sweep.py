@@ -199,8 +199,9 @@ def run_status(run: RunSpec) -> Status:
 
 def train_command(run: RunSpec, torch_threads: int) -> list[str]:
     return [
-        sys.executable, "-m", "goalladder.cli", "train", *run.argv,
-        "--torch-threads", str(torch_threads), "--no-progress-bar",
+        # The backend's thread count first: a --torch-threads in the experiment wins.
+        sys.executable, "-m", "goalladder.cli", "train", "--torch-threads", str(torch_threads),
+        *run.argv, "--no-progress-bar",
     ]  # fmt: skip
 
 
