@@ -171,3 +171,18 @@ def test_no_run_directories_is_one_line_and_exit_2(
     with pytest.raises(SystemExit) as exit_:  # no --out: the parser's one line
         main([str(tmp_path / "empty")])
     assert exit_.value.code == 2 and capsys.readouterr().err.count("\n") == 1
+
+
+def test_configs_of_other_code_versions_are_read_against_todays_schema() -> None:
+    from goalladder.config import TrainConfig
+    from goalladder.runs import to_jsonable
+
+    today = to_jsonable(TrainConfig())
+    older = json.loads(json.dumps(today))
+    del older["eval_video"]  # an option added later, at its default
+    older["goalladder"]["target_switch_margin"] = 0.0  # an option since removed
+    older["judge"]["teacher"]["progress_scale"] = 30.0  # written resolved: cartpole's
+    assert today["judge"]["teacher"]["progress_scale"] is None
+    assert group_key(older) == group_key(today)
+    older["goalladder"]["buffer_capacity"] = 25  # a real difference still keeps them apart
+    assert group_key(older) != group_key(today)

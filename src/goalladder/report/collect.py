@@ -4,12 +4,16 @@ A run directory (see `goalladder.runs`) is a folder holding ``config.json`` and
 ``metrics.jsonl``. Runs are grouped by their resolved configuration minus the seed and minus
 the settings in `IGNORED`, which change how a run is carried out (where it writes, how fast,
 how often it logs) but not what it learns. Seeds of one group are averaged; runs of two
-groups never are. Configurations are compared as written: a field one run's config.json has
-and another's lacks (written by different versions of the code) keeps them apart.
+groups never are. Configs written by other versions of the code are read against today's
+schema: a field a config.json lacks (written before the option existed) reads as the
+option's default, which by the project's rule reproduces the earlier behaviour; a field
+today's code no longer has (an option since removed) is left out; the simulated teacher's
+progress scale, once written resolved and now left to the task, reads as the task's.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -29,6 +33,9 @@ IGNORED: frozenset[str] = frozenset(
         "overlap_render",
         "log_every",
         "checkpoint_every",
+        "wandb",  # where the log lines are mirrored
+        "wandb_project",
+        "eval_video",  # a GIF of the evaluation rollout: rendering, not learning
         "judge.cache",  # answers cached or asked again are the same answers
         "judge.cache_dir",
         "judge.api_key_env",  # where the key is read from, not which model answers
@@ -165,9 +172,26 @@ def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+@functools.cache
+def _schema_defaults() -> dict[str, Any]:
+    from goalladder.config import TrainConfig
+    from goalladder.runs import to_jsonable
+
+    return flatten(to_jsonable(TrainConfig()))
+
+
 def learned_config(config: Mapping[str, Any]) -> dict[str, Any]:
-    """The config's fields that decide what a run learns (dotted names)."""
-    return {name: value for name, value in flatten(config).items() if name not in IGNORED}
+    """The config's fields that decide what a run learns (dotted names), read against
+    today's schema (see the module's docstring)."""
+    defaults = _schema_defaults()
+    flat = flatten(config)
+    fields = {name: flat.get(name, default) for name, default in defaults.items()}
+    if fields.get("judge.teacher.progress_scale") is None:
+        from goalladder.envs.registry import ENV_SPECS
+
+        spec = ENV_SPECS.get(str(fields.get("env.name")))
+        fields["judge.teacher.progress_scale"] = None if spec is None else spec.progress_scale
+    return {name: value for name, value in fields.items() if name not in IGNORED}
 
 
 def group_key(config: Mapping[str, Any]) -> str:
