@@ -43,13 +43,13 @@ import torch
 from goalladder.cli import train_config_from_argv
 from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS, expert_policy, make_env
+from goalladder.evaluation import render_frame
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.factory import build_judge_pool
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.goalladder import GoalLadderReward
 from goalladder.method.latent_reward import latent_distances
 from goalladder.runs import git_commit, to_jsonable
-from goalladder.trainer import render_frame
 
 RESULTS = Path(__file__).parent / "results"
 DATA = Path("runs/probe")

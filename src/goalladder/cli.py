@@ -157,9 +157,9 @@ class EvalConfig:
 
 def cmd_eval(argv: list[str]) -> int:
     from goalladder.envs import ENV_SPECS
+    from goalladder.evaluation import evaluate
     from goalladder.runner import build_agent, make_env_of, resolve_device
     from goalladder.runs import CheckpointError, has_checkpoint, load_checkpoint
-    from goalladder.trainer import evaluate
 
     args = parse_dataclass(EvalConfig, EvalConfig(run_dir=Path(".")), argv, "goalladder eval")
     if not (args.run_dir / "config.json").exists() or not has_checkpoint(args.run_dir):

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import time
 import uuid
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -154,3 +158,26 @@ class ProgressBar:
 
     def close(self) -> None:
         self._bar.close()
+
+
+class PhaseTimers:
+    """Wall time per phase of the step, for the log's time breakdown."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, phase: str) -> Iterator[None]:
+        start = time.perf_counter()
+        yield
+        self.seconds[phase] += time.perf_counter() - start
+
+    def add(self, phases: dict[str, float]) -> None:
+        for phase, seconds in phases.items():
+            self.seconds[phase] += seconds
+
+    def drain(self, steps: int) -> dict[str, float]:
+        """Milliseconds per env step by phase since the last drain."""
+        out = {f"time/{k}_ms": 1000.0 * v / max(steps, 1) for k, v in self.seconds.items()}
+        self.seconds.clear()
+        return out

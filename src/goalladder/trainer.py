@@ -11,11 +11,9 @@ from __future__ import annotations
 import errno
 import signal
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -26,62 +24,13 @@ import torch
 
 from goalladder.config import TrainConfig
 from goalladder.errors import RunHalted
-from goalladder.monitor import MetricsLogger, ProgressBar
+from goalladder.evaluation import EvalResult, evaluate, render_frame
+from goalladder.monitor import MetricsLogger, PhaseTimers, ProgressBar
 from goalladder.reward_source import RewardSource
 from goalladder.rl.pretrain import RunningStd, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
-
-
-@dataclass
-class EvalResult:
-    success: float
-    episode_return: float
-    successes: list[float] = field(default_factory=list)
-    frames: list[np.ndarray] = field(default_factory=list)
-    final_observations: list[np.ndarray] = field(default_factory=list)
-
-
-def evaluate(
-    agent: SAC,
-    env: gym.Env,
-    episodes: int,
-    *,
-    seed: int,
-    success_rule: str,
-    device: torch.device,
-    record: bool = False,
-) -> EvalResult:
-    """Deterministic-policy episodes with the environment's own reward and ending; an
-    episode's success is scored by ``success_rule`` ("max" over its steps, or "last")."""
-    successes, returns, frames = [], [], []  # type: list[float], list[float], list[np.ndarray]
-    finals: list[np.ndarray] = []
-    for episode in range(episodes):
-        obs, info = env.reset(seed=seed + episode)
-        done, total, hits = False, 0.0, []
-        if record and episode == 0:
-            frames.append(render_frame(env))
-        while not done:
-            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
-            action = agent.act(obs_t, sample=False)[0].cpu().numpy()
-            obs, reward, terminated, truncated, info = env.step(action)
-            total += float(reward)
-            hits.append(float(info["success"]))
-            done = terminated or truncated
-            if record and episode == 0:
-                frames.append(render_frame(env))
-        successes.append(max(hits) if success_rule == "max" else hits[-1])
-        returns.append(total)
-        finals.append(np.asarray(obs))
-    return EvalResult(float(np.mean(successes)), float(np.mean(returns)), successes, frames, finals)
-
-
-def render_frame(env: gym.Env) -> np.ndarray:
-    frame = env.render()
-    assert isinstance(frame, np.ndarray), "environments render rgb_array frames"
-    return frame
-
 
 # What a run directory that cannot take more files fails with.
 _DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
@@ -97,29 +46,6 @@ def _kept(step: int | None) -> str:
         if step is None
         else f"the checkpoint at step {step} is kept; fix the cause and rerun to resume"
     )
-
-
-class _Timers:
-    """Wall time per phase of the step, for the log's time breakdown."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = defaultdict(float)
-
-    @contextmanager
-    def __call__(self, phase: str) -> Iterator[None]:
-        start = time.perf_counter()
-        yield
-        self.seconds[phase] += time.perf_counter() - start
-
-    def add(self, phases: dict[str, float]) -> None:
-        for phase, seconds in phases.items():
-            self.seconds[phase] += seconds
-
-    def drain(self, steps: int) -> dict[str, float]:
-        """Milliseconds per env step by phase since the last drain."""
-        out = {f"time/{k}_ms": 1000.0 * v / max(steps, 1) for k, v in self.seconds.items()}
-        self.seconds.clear()
-        return out
 
 
 class Trainer:
@@ -148,7 +74,7 @@ class Trainer:
         self.entropy_stats = RunningStd()
         self.pretrain_done = cfg.pretrain_steps == 0
         self._reference: torch.Tensor | None = None  # states the exploration bonus compares to
-        self.timers = _Timers()
+        self.timers = PhaseTimers()
         self.episode_metrics: dict[str, float] = {}  # the last finished episode's, as logged
         self._checkpoint_due = False
         self._stop_requested = False
