@@ -43,8 +43,8 @@ REACH = {"checkpoint": 3, "log": 4, "judge": 9, "relabel": 3, "eval": 2}
 
 
 def train_args(run_dir: Path, steps: int, seed: int, judge: str, server_url: str | None,
-               cache: Path) -> list[str]:  # fmt: skip
-    args = ["train", "--env", "cartpole", "--method", "goalladder", "--preset", "debug",
+               cache: Path, method: str = "goalladder") -> list[str]:  # fmt: skip
+    args = ["train", "--env", "cartpole", "--method", method, "--preset", "debug",
             "--no-progress-bar", "--steps", str(steps), "--seed", str(seed),
             "--run-dir", str(run_dir)]  # fmt: skip
     if judge == "openai":
@@ -84,11 +84,13 @@ def outcome(run_dir: Path) -> dict[str, Any]:
     rows = [comparable(json.loads(line)) for line in (run_dir / "metrics.jsonl").open()]
     state = load_checkpoint(run_dir)
     assert state is not None
-    goals = state["reward_source"]["goals"]
+    goals = state["reward_source"].get("goals")  # GoalLadder's; other methods have none
     return {"summary": summary, "rows": rows, "goals": goals}
 
 
-def same_goals(a: dict[str, Any], b: dict[str, Any]) -> bool:
+def same_goals(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    if a is None or b is None:
+        return a is b
     keys = ("frames", "ratings", "games", "uids", "steps_found", "history_rating")
     return all(np.array_equal(a[k], b[k]) for k in keys)
 
@@ -99,10 +101,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--seed", type=int, default=0, help="the run's seed and the kills'")
     parser.add_argument("--judge", choices=["inline", "openai"], default="inline")
+    parser.add_argument("--method", default="goalladder", help="any method that asks a judge")
     parser.add_argument("--plans", nargs="*", help="kill plans instead of random ones")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    out = args.out or RESULTS / f"chaos_{args.judge}.json"
+    suffix = "" if args.method == "goalladder" else f"_{args.method}"
+    out = args.out or RESULTS / f"chaos_{args.judge}{suffix}.json"
     work = Path(tempfile.mkdtemp(prefix="chaos_"))
     server = PixelRuleServer("cartpole").start() if args.judge == "openai" else None
     url = server.url if server else None
@@ -111,12 +115,14 @@ def main() -> None:
         return server.requests if server else 0
 
     start = time.perf_counter()
-    whole_args = train_args(work / "whole", args.steps, args.seed, args.judge, url, work / "c1")
+    whole_args = train_args(work / "whole", args.steps, args.seed, args.judge, url, work / "c1",
+                            args.method)  # fmt: skip
     whole = run(whole_args)
     assert whole.returncode == 0, whole.stderr[-3000:]
     whole_requests, whole_s = requests(), time.perf_counter() - start
 
-    chaos_args = train_args(work / "chaos", args.steps, args.seed, args.judge, url, work / "c2")
+    chaos_args = train_args(work / "chaos", args.steps, args.seed, args.judge, url, work / "c2",
+                            args.method)  # fmt: skip
     plans = (
         [Plan.parse(p) for p in args.plans]
         if args.plans
@@ -157,6 +163,7 @@ def main() -> None:
         checks["requests_repaid_within_bound"] = 0 <= repaid <= delivered * MAX_IN_FLIGHT
     result = {
         "judge": args.judge,
+        "method": args.method,
         "steps": args.steps,
         "seed": args.seed,
         "kills_tried": len(plans),

@@ -109,7 +109,7 @@ def test_unsure_answers_and_identical_pairs_are_dropped():
     source = make_source(teacher="equal")
     feed_episodes(source, replay, 20)
     source._ask(replay, 50)
-    source._apply_answers()
+    source._apply_answers(source.pool.poll())
     assert source.dropped > 0
     assert source.labels + source.dropped == 50
     for row in range(source.labels):

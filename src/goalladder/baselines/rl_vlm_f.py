@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 import torch
@@ -28,6 +28,7 @@ from torch.nn import functional as F
 
 from goalladder.errors import ConfigError
 from goalladder.judges.base import Observation, Query, Verdict
+from goalladder.judges.pool import Result
 from goalladder.method.vae import frames_to_input
 from goalladder.rl.replay import ReplayBuffer
 
@@ -152,6 +153,7 @@ class RLVLMFReward:
         self.second_better = np.zeros(cfg.label_capacity, np.int64)
         self.labels = 0  # labels ever kept (the buffer is a ring)
         self.dropped = 0  # unsure answers and identical pairs
+        self._asked = 0  # queries submitted by this process, in order
         self.episodes: deque[np.ndarray] = deque(maxlen=cfg.recent_episodes)
         self.trained = False
         self.updates = 0
@@ -216,10 +218,15 @@ class RLVLMFReward:
     def after_step(self, step: int, replay: ReplayBuffer) -> dict[str, float]:
         timings: dict[str, float] = {}
         start = time.perf_counter()
-        self._apply_answers()
+        deferred = not self.pool.inline
         if step % self.session_every == 0 and len(self.episodes) >= 2:
+            # A threaded judge's answers join the labels at fixed steps (the next session,
+            # waiting only if late, or a checkpoint), never as the network delivers them:
+            # the run, killed and resumed or not, then trains on the same labels.
+            self._apply_answers(self.pool.wait_all() if deferred else self.pool.poll())
             self._ask(replay, self.session_queries)
-            self._apply_answers()
+            if not deferred:
+                self._apply_answers(self.pool.poll())
         timings["judge"] = time.perf_counter() - start
         if step % self.update_every == 0 and self.labels > 0:
             start = time.perf_counter()
@@ -242,10 +249,11 @@ class RLVLMFReward:
             if np.array_equal(seen[0].frame, seen[1].frame):
                 self.dropped += 1  # RL-VLM-F drops identical pairs unasked
                 continue
-            self.pool.submit(Query(seen[0], seen[1], self.instruction), tag="rl-vlm-f")
+            self._asked += 1  # the order answers join the labels in, whenever they arrive
+            self.pool.submit(Query(seen[0], seen[1], self.instruction), tag=self._asked)
 
-    def _apply_answers(self) -> None:
-        for _, query, answer in self.pool.poll():
+    def _apply_answers(self, results: list[Result]) -> None:
+        for _, query, answer in sorted(results, key=lambda result: cast(int, result[0])):
             if answer.verdict == Verdict.NO_DECISION:
                 self.dropped += 1
                 continue
@@ -264,6 +272,8 @@ class RLVLMFReward:
         return out
 
     def state_dict(self) -> dict[str, Any]:
+        if not self.pool.inline:  # the answers in flight, at the checkpoint's fixed step
+            self._apply_answers(self.pool.wait_all())
         n = min(self.labels, self.cfg.label_capacity)
         return {
             "models": self.models.state_dict(),
@@ -278,6 +288,7 @@ class RLVLMFReward:
             "updates": self.updates,
             "pool": self.pool.state_dict(),
             "rng": self.rng.bit_generator.state,
+            "last_update": dict(self._last),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -294,6 +305,7 @@ class RLVLMFReward:
         self.trained, self.updates = bool(state["trained"]), int(state["updates"])
         self.pool.load_state_dict(state["pool"])
         self.rng.bit_generator.state = state["rng"]
+        self._last = {k: float(v) for k, v in state.get("last_update", {}).items()}
 
     def close(self) -> None:
         self.pool.close()
