@@ -17,11 +17,13 @@ Layout of ``runs/<env>/<method>/seed<k>/``::
 from __future__ import annotations
 
 import dataclasses
+import errno
 import io
 import json
 import logging
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import uuid
@@ -105,7 +107,7 @@ def run_id(run_dir: Path) -> str:
         tmp = path.with_name(f"{RUN_ID}.{os.getpid()}.tmp")
         tmp.write_text(uuid.uuid4().hex)
         try:
-            os.link(tmp, path)  # the first writer wins; a racing one reads its id
+            _link_or_copy(tmp, path)  # the first writer wins; a racing one reads its id
         except FileExistsError:
             pass
         finally:
@@ -172,12 +174,21 @@ def save_checkpoint(run_dir: Path, state: dict[str, Any], name: str = CHECKPOINT
         if name == CHECKPOINT and path.exists():
             keep = run_dir / (PREVIOUS_CHECKPOINT + ".tmp")
             keep.unlink(missing_ok=True)
-            os.link(path, keep)
+            _link_or_copy(path, keep)
             os.replace(keep, run_dir / PREVIOUS_CHECKPOINT)
         os.replace(tmp, path)
     except OSError:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    try:
+        os.link(source, target)
+    except OSError as error:
+        if error.errno not in (errno.EPERM, errno.EXDEV, errno.EOPNOTSUPP, errno.EMLINK):
+            raise
+        shutil.copyfile(source, target)  # a file system without hard links
 
 
 def has_checkpoint(run_dir: Path) -> bool:
