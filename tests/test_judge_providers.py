@@ -352,19 +352,23 @@ def test_budget_stops_queries_but_not_cache_hits(provider, server, tmp_path) -> 
     assert len(server.posts) == 2 and stats["queries"] == 0
 
 
-def test_cost_budget_uses_the_price_table_and_is_never_exceeded(provider, server) -> None:
-    server.post(Reply(200, provider.text(json_answer(1), tokens=(1000, 0))))
-    # Each answer costs $0.001; a query is reserved at $0.0015 (1,500 input tokens) before it
-    # is sent, so a fourth ($0.003 spent + $0.0015 reserved) would pass $0.0035: refused.
-    config = config_for(
+def priced_at_a_tenth_of_a_cent(provider, server, concurrency: int) -> JudgeConfig:
+    """$1 per 1M input tokens (answers of 1,000 tokens: $0.001 each), a $0.0035 budget."""
+    return config_for(
         provider,
         server,
         max_cost_usd=0.0035,
         usd_per_mtok_input=1.0,
         usd_per_mtok_output=0.0,
-        max_concurrency=0,
+        max_concurrency=concurrency,
     )
-    answers, stats = ask(config, query(), query(), query(), query())
+
+
+def test_cost_budget_uses_the_price_table_and_is_never_exceeded(provider, server) -> None:
+    server.post(Reply(200, provider.text(json_answer(1), tokens=(1000, 0))))
+    # Each answer costs $0.001; a query is reserved at $0.0015 (1,500 input tokens) before it
+    # is sent, so a fourth ($0.003 spent + $0.0015 reserved) would pass $0.0035: refused.
+    answers, stats = ask(priced_at_a_tenth_of_a_cent(provider, server, 0), *[query()] * 4)
     assert [a.cost_usd for a in answers] == [pytest.approx(0.001)] * 3 + [0.0]
     assert answers[3].error == "budget exhausted"
     assert len(server.posts) == 3 and stats["cost_usd"] == pytest.approx(0.003)
@@ -372,15 +376,7 @@ def test_cost_budget_uses_the_price_table_and_is_never_exceeded(provider, server
 
 def test_queries_in_flight_cannot_overshoot_the_cost_budget(provider, server) -> None:
     server.post(Reply(200, provider.text(json_answer(1), tokens=(1000, 0)), delay_s=0.3))
-    config = config_for(
-        provider,
-        server,
-        max_cost_usd=0.0035,
-        usd_per_mtok_input=1.0,
-        usd_per_mtok_output=0.0,
-        max_concurrency=8,
-    )
-    answers, stats = ask(config, *[query() for _ in range(8)])
+    answers, stats = ask(priced_at_a_tenth_of_a_cent(provider, server, 8), *[query()] * 8)
     assert stats["cost_usd"] <= 0.0035 and len(server.posts) == 2  # 2 x $0.0015 reserved
     assert sum(a.error == "budget exhausted" for a in answers) == 6
 

@@ -75,19 +75,15 @@ def install(plan: Plan) -> None:
         timer.daemon = True
         timer.start()
         return
-    counter = _Counter(plan.at)
-    if plan.where == "checkpoint":
-        _plant_in_checkpoint_writes(counter)
-    elif plan.where == "log":
-        _plant_in_metrics_lines(counter)
-    elif plan.where == "judge":
-        _plant_in_judge_answers(counter)
-    elif plan.where == "relabel":
-        _plant_in_relabels(counter)
-    elif plan.where == "eval":
-        _plant_in_evaluations(counter)
-    elif plan.where == "update":
-        _plant_in_updates(counter)
+    plants = {
+        "checkpoint": _plant_in_checkpoint_writes,
+        "log": _plant_in_metrics_lines,
+        "judge": _plant_in_judge_answers,
+        "relabel": _plant_in_relabels,
+        "eval": _plant_in_evaluations,
+        "update": _plant_in_updates,
+    }
+    plants[plan.where](_Counter(plan.at))
 
 
 def _plant_in_checkpoint_writes(counter: _Counter) -> None:
