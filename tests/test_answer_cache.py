@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from goalladder.judges.base import Observation, Query, Verdict
+from goalladder.judges.cache import CachingJudge
 from goalladder.judges.simulated import SimulatedTeacher, TeacherConfig
-from goalladder.judges.wrappers import CachingJudge
 
 
 def noisy() -> SimulatedTeacher:

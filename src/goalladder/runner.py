@@ -127,7 +127,6 @@ def prepare(cfg: TrainConfig) -> Path:
     check_resumable(run_dir, cfg)  # before the lock file: a refused directory gets nothing
     prepare_run_dir(run_dir)
     lock_run_dir(run_dir)
-    check_resumable(run_dir, cfg)  # again under the lock, in case another trainer wrote it
     return run_dir
 
 

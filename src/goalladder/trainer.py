@@ -40,6 +40,10 @@ def _losses(metrics: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k.removeprefix("train/"): v for k, v in metrics.items() if k.endswith("_loss")}
 
 
+def _why(error: OSError) -> str:
+    return error.strerror or str(error)
+
+
 def _kept(step: int | None) -> str:
     return (
         "no checkpoint was written yet"
@@ -147,24 +151,24 @@ class Trainer:
         try:
             yield
         except OSError as error:
-            kept = last_checkpoint_step(self.run_dir)
-            raise RunHalted(
-                f"cannot write {what} in {self.run_dir}: {error.strerror or error}; {_kept(kept)}"
-            ) from None
+            raise self._halted(f"cannot write {what} in {self.run_dir}: {_why(error)}") from None
+
+    def _halted(self, problem: str) -> RunHalted:
+        """The one line a stopped run ends with: the problem, and what a rerun resumes from."""
+        return RunHalted(f"{problem}; {_kept(last_checkpoint_step(self.run_dir))}")
 
     def _refuse_non_finite(self, losses: dict[str, torch.Tensor] | None = None) -> None:
         """Stop before a diverged update reaches a checkpoint (NaN or inf in a loss or in the
         networks: nothing after it could learn)."""
-        bad = [name for name, value in (losses or {}).items() if not torch.isfinite(value).all()]
-        if not bad and losses is None:
+        if losses is not None:
+            bad = [name for name, value in losses.items() if not torch.isfinite(value).all()]
+        else:
             nets = (self.agent.actor, self.agent.critic)
             params = torch.cat([p.detach().flatten() for net in nets for p in net.parameters()])
             bad = [] if bool(torch.isfinite(params).all()) else ["network weights"]
         if bad:
-            kept = last_checkpoint_step(self.run_dir)
-            raise RunHalted(
-                f"training diverged at step {self.step} (non-finite {', '.join(bad)}); "
-                f"{_kept(kept)}"
+            raise self._halted(
+                f"training diverged at step {self.step} (non-finite {', '.join(bad)})"
             )
 
     # -- the loop ---------------------------------------------------------------------------
@@ -325,10 +329,7 @@ class Trainer:
                 raise
             halted = True  # e.g. a goal picture the full disk could not take
             where = error.filename or self.run_dir
-            raise RunHalted(
-                f"cannot write {where}: {error.strerror}; "
-                f"{_kept(last_checkpoint_step(self.run_dir))}"
-            ) from None
+            raise self._halted(f"cannot write {where}: {_why(error)}") from None
         finally:
             if self._render_worker is not None:
                 self._render_worker.shutdown(wait=True)

@@ -9,6 +9,7 @@ queries concurrently. Start from :func:`probe_judge` and :func:`build_judge_pool
 """
 
 from goalladder.judges.base import Answer, Judge, Observation, Query, Verdict
+from goalladder.judges.cache import CachingJudge
 from goalladder.judges.calibrate import CalibrationReport, run_calibration
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.errors import JudgeSetupError, ProviderFailure
@@ -19,7 +20,6 @@ from goalladder.judges.prompt import PROMPT_VERSION, build_prompt
 from goalladder.judges.simulated import SimulatedTeacher, TeacherConfig
 from goalladder.judges.wrappers import (
     BudgetJudge,
-    CachingJudge,
     RateLimitedJudge,
     RetryingJudge,
     SwapDebiasJudge,

@@ -17,6 +17,7 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 from goalladder.judges.base import Judge
+from goalladder.judges.cache import CachingJudge, default_cache_dir
 from goalladder.judges.config import (
     DEFAULT_KEY_ENVS,
     LOCAL_PLACEHOLDER_KEY,
@@ -29,11 +30,9 @@ from goalladder.judges.provider import ProviderJudge
 from goalladder.judges.query_log import QUERY_LOG_NAME, QueryLogJudge
 from goalladder.judges.wrappers import (
     BudgetJudge,
-    CachingJudge,
     RateLimitedJudge,
     RetryingJudge,
     SwapDebiasJudge,
-    default_cache_dir,
 )
 from goalladder.runs import run_id
 

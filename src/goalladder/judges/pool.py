@@ -62,15 +62,12 @@ class JudgePool:
         self._tickets = itertools.count()
         self._finished: list[Result] = []
         self._counters = dict.fromkeys(_COUNTERS, 0.0)
-        self._submitted = 0
         self._closed = False
 
     def submit(self, query: Query, tag: object = None) -> None:
         """Queue ``query``; its answer comes back from :meth:`poll` with ``tag``."""
         if self._closed:
             raise RuntimeError("JudgePool is closed")
-        with self._lock:
-            self._submitted += 1
         if self._executor is None:
             self._finish(tag, query, self._run(query))
             return
@@ -111,7 +108,8 @@ class JudgePool:
     def stats(self) -> dict[str, float]:
         with self._lock:
             stats = dict(self._counters)
-            stats["pending"] = float(self._submitted - self._counters["answers"])
+            # Asked and not yet taken by the run: in flight, or arrived and waiting for a poll.
+            stats["pending"] = float(len(self._pending) + len(self._finished))
         stats["budget_exhausted"] = float(self.budget_exhausted)
         return stats
 
@@ -137,7 +135,6 @@ class JudgePool:
             if isinstance(counters, dict):
                 for key in _COUNTERS:
                     self._counters[key] = float(counters.get(key, 0.0))
-            self._submitted = int(self._counters["answers"])  # a checkpoint waits for all
         saved = state.get("judges", [])
         links = [
             link
