@@ -19,13 +19,12 @@ from goalladder.baselines.roboclip import (
 from goalladder.errors import ConfigError
 from goalladder.models.s3d import (
     S3D,
-    S3D_WEIGHTS_ENV,
     S3DWeightsError,
     WordTokenizer,
     frames_to_video,
-    load_s3d,
     sample_frame_indices,
 )
+from goalladder.models.s3d_weights import S3D_WEIGHTS_ENV, load_s3d
 from goalladder.rl.replay import ReplayBuffer
 
 torch.set_num_threads(1)

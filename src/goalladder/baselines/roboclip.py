@@ -3,7 +3,7 @@
 Every transition is stored with reward 0. When an episode ends, its frames are made into one
 video, embedded by S3D (HowTo100M), and the dot product of that embedding with the embedding
 of the task's RoboCLIP prompt becomes the reward of the episode's last transition, unscaled.
-The weights are the S3D_HowTo100M release (models/s3d.py).
+The weights are the S3D_HowTo100M release (models/s3d.py, loaded by models/s3d_weights.py).
 """
 
 from __future__ import annotations
@@ -55,7 +55,8 @@ def _prompt(cfg: RoboCLIPConfig, prompt_of_task: str | None) -> str:
 
 def check_roboclip(cfg: RoboCLIPConfig, prompt_of_task: str | None) -> None:
     """Start-up checks, before any compute: a prompt, sane settings, the weight files."""
-    from goalladder.models.s3d import S3DWeightsError, s3d_weights_dir
+    from goalladder.models.s3d import S3DWeightsError
+    from goalladder.models.s3d_weights import s3d_weights_dir
 
     _prompt(cfg, prompt_of_task)
     if cfg.frame_stride < 1:
@@ -154,7 +155,8 @@ class RoboCLIPReward:
 
 def build_roboclip(parts: Parts, cfg: RoboCLIPConfig) -> RoboCLIPReward:
     """RoboCLIP's reward for the run of ``parts``, S3D loaded on its device."""
-    from goalladder.models.s3d import S3DWeightsError, load_s3d, s3d_weights_dir
+    from goalladder.models.s3d import S3DWeightsError
+    from goalladder.models.s3d_weights import load_s3d, s3d_weights_dir
 
     check_roboclip(cfg, parts.env.roboclip_prompt)
     try:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from goalladder.method.goalladder import TargetUpdate
+from goalladder.method.observers import TargetUpdate
 from goalladder.report.plots import save_goal_buffer_picture, save_rating_plot, save_target_strip
 
 

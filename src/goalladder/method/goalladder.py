@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
@@ -31,49 +30,12 @@ from goalladder.method.feedback import FeedbackSession
 from goalladder.method.goal_buffer import Candidate, GoalBuffer
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.latent_reward import LatentReward
+from goalladder.method.observers import TargetObserver, TargetUpdate
 from goalladder.method.vae import ConvVAE, FrameBatch, VAETrainer, encode_mean
 from goalladder.reward_source import Parts
 from goalladder.rl.replay import ReplayBuffer
 
 PRETRAINED = ("clip", "dinov2")
-
-
-@dataclass
-class TargetUpdate:
-    """What a target update did, for observers (diagnostics, pictures); nothing in it is
-    read back by the method."""
-
-    step: int
-    ranked: list[Candidate]
-    rating_history: list[tuple[int, int, float]]
-    """(step, uid, rating) after every rating change, oldest first."""
-    target: Candidate
-    previous_target: Candidate | None
-    rewards_before: np.ndarray
-    """The stored rewards before the relabel (n,)."""
-    rewards: np.ndarray
-    """The stored rewards after it (n,)."""
-    progress: np.ndarray
-    """Ground-truth progress of the stored transitions (n,), for analysis only."""
-    distances: torch.Tensor
-    """Distances of the stored frames to the new target (n,)."""
-    previous_view: GoalMetric | None
-    """The new target seen through the encoder that made ``stored_latents`` (VAE only)."""
-    stored_latents: np.ndarray | None
-    """The latents the replay held before the relabel re-encoded them (VAE only)."""
-    relabel_s: float
-
-
-class TargetObserver(Protocol):
-    """Something told of every target update (the method never depends on it)."""
-
-    def on_target_update(self, update: TargetUpdate) -> None: ...
-
-    def metrics(self) -> dict[str, float]: ...
-
-    def state_dict(self) -> dict[str, Any]: ...
-
-    def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
 def check_goalladder(g: GoalLadderConfig) -> None:
