@@ -2,10 +2,13 @@
 checkpoint write, a metrics line, a judge answer, a relabel, an evaluation, or at a random
 time) and rerun after each kill must end exactly where an uninterrupted run with the same
 seed ends, having counted each query once and paid again only for requests in flight at a
-kill (a provider cannot be un-asked).
+kill (a provider cannot be un-asked). ``--stops N`` adds N graceful stops (SIGTERM, as Ctrl-C
+or a scheduler's preemption sends): the run ends its episode, checkpoints and exits 0, and
+nothing is paid again.
 
     python benchmarks/chaos.py --kills 20                  # inline simulated teacher
     python benchmarks/chaos.py --kills 20 --judge openai   # threaded pool, loopback server
+    python benchmarks/chaos.py --kills 0 --stops 10 --judge openai
 
 Compared: summary.json and every line of metrics.jsonl (timings aside), the final goal buffer
 (frames, ratings, games), the query counters, and with ``--judge openai`` the requests the
@@ -73,6 +76,16 @@ def random_plans(count: int, rng: random.Random) -> list[Plan]:
     return plans
 
 
+def random_stops(count: int, rng: random.Random) -> list[Plan]:
+    """SIGTERM after a metrics line or at a random time, in turn."""
+    return [
+        Plan("term", "log", rng.randint(1, REACH["log"]))
+        if i % 2 == 0
+        else Plan("term", "time", rng.uniform(3.0, 10.0))
+        for i in range(count)
+    ]
+
+
 def comparable(values: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in values.items() if not k.startswith(NOT_COMPARED)}
 
@@ -98,11 +111,12 @@ def same_goals(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--kills", type=int, default=20)
+    parser.add_argument("--stops", type=int, default=0, help="graceful stops (SIGTERM) too")
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--seed", type=int, default=0, help="the run's seed and the kills'")
     parser.add_argument("--judge", choices=["inline", "openai"], default="inline")
     parser.add_argument("--method", default="goalladder", help="any method that asks a judge")
-    parser.add_argument("--plans", nargs="*", help="kill plans instead of random ones")
+    parser.add_argument("--plans", nargs="*", help="fault plans instead of random ones")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     suffix = "" if args.method == "goalladder" else f"_{args.method}"
@@ -123,20 +137,21 @@ def main() -> None:
 
     chaos_args = train_args(work / "chaos", args.steps, args.seed, args.judge, url, work / "c2",
                             args.method)  # fmt: skip
-    plans = (
-        [Plan.parse(p) for p in args.plans]
-        if args.plans
-        else random_plans(args.kills, random.Random(args.seed))
-    )
+    rng = random.Random(args.seed)
+    plans = [Plan.parse(p) for p in args.plans] if args.plans else random_plans(args.kills, rng)
+    if not args.plans:
+        for stop in random_stops(args.stops, rng):
+            plans.insert(rng.randint(0, len(plans)), stop)
     kills: list[dict[str, Any]] = []
     failures: list[str] = []
     for plan in plans:
         result = run(chaos_args, plan)
         resumed_from = last_checkpoint_step(work / "chaos")
-        if result.returncode == 0:
+        stopped = plan.what == "term" and (resumed_from or 0) < args.steps
+        if result.returncode == 0 and not stopped:
             kills.append({"plan": str(plan), "delivered": False, "resume_step": resumed_from})
             break  # the run finished before the moment came
-        if result.returncode != -9:
+        if result.returncode != (0 if plan.what == "term" else -9):
             failures.append(f"{plan}: exit {result.returncode}: {result.stderr[-500:]}")
             break
         kills.append({"plan": str(plan), "delivered": True, "resume_step": resumed_from})
@@ -156,11 +171,13 @@ def main() -> None:
         and a["summary"]["reward"].get("vlm/queries") == b["summary"]["reward"].get("vlm/queries"),
     }
     delivered = sum(k["delivered"] for k in kills)
+    stops = sum(k["delivered"] and k["plan"].startswith("term") for k in kills)
+    bound = (delivered - stops) * MAX_IN_FLIGHT  # a graceful stop waits for its answers
     repaid = chaos_requests - whole_requests
     if server:
         # A kill cannot take back a request the provider is already answering: those in
         # flight at the kill (at most --judge.max-concurrency) are paid again by the rerun.
-        checks["requests_repaid_within_bound"] = 0 <= repaid <= delivered * MAX_IN_FLIGHT
+        checks["requests_repaid_within_bound"] = 0 <= repaid <= bound
     result = {
         "judge": args.judge,
         "method": args.method,
@@ -168,6 +185,7 @@ def main() -> None:
         "seed": args.seed,
         "kills_tried": len(plans),
         "kills_delivered": delivered,
+        "graceful_stops_delivered": stops,
         "survived_with_nothing_lost": delivered if all(checks.values()) else 0,
         "checks": checks,
         "kills": kills,
@@ -176,7 +194,7 @@ def main() -> None:
             "uninterrupted": whole_requests,
             "killed_and_rerun": chaos_requests,
             "repaid": repaid if server else None,
-            "repaid_bound": delivered * MAX_IN_FLIGHT if server else None,
+            "repaid_bound": bound if server else None,
         },
         "final_eval_success": a["summary"]["final_eval_success"],
         "uninterrupted_s": round(whole_s, 1),
@@ -186,12 +204,11 @@ def main() -> None:
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, result)
-    print(f"kills delivered {delivered}/{len(plans)}; survived with nothing lost: "
-          f"{result['survived_with_nothing_lost']}/{delivered}")  # fmt: skip
+    print(f"faults delivered {delivered}/{len(plans)} ({stops} graceful stops); survived "
+          f"with nothing lost: {result['survived_with_nothing_lost']}/{delivered}")  # fmt: skip
     for name, ok in checks.items():
         print(f"  {name:<26} {'yes' if ok else 'NO'}")
     if server:
-        bound = delivered * MAX_IN_FLIGHT
         print(f"  requests: uninterrupted {whole_requests}, killed and rerun {chaos_requests} "
               f"({repaid} in flight at a kill, paid again; bound {bound})")  # fmt: skip
     for failure in failures:

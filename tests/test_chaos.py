@@ -3,7 +3,8 @@ killed with kill -9 in a checkpoint write, a metrics line, a judge answer, a rel
 evaluation and at a random time, rerun after each kill, ends exactly where the uninterrupted
 run ends: same summary, same metrics lines, same goal buffer, each query counted once, none
 paid again but those in flight at a kill (inline simulated teacher, and a threaded pool
-against a loopback OpenAI-format server).
+against a loopback OpenAI-format server). A graceful stop (SIGTERM) among them ends at an
+episode's end and resumes exactly too.
 """
 
 import json
@@ -20,9 +21,9 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "chaos.py"
 @pytest.mark.parametrize(
     ("judge", "plans"),
     [
-        ("inline", ["kill:checkpoint:2", "kill:log:3", "kill:judge:4", "kill:relabel:1",
-                    "kill:eval:1", "kill:time:5"]),
-        ("openai", ["kill:judge:5", "kill:checkpoint:1", "kill:log:2"]),
+        ("inline", ["kill:checkpoint:2", "kill:log:3", "term:time:4", "kill:judge:4",
+                    "kill:relabel:1", "kill:eval:1", "kill:time:5"]),
+        ("openai", ["kill:judge:5", "term:log:2", "kill:checkpoint:1", "kill:log:2"]),
     ],
 )  # fmt: skip
 def test_kills_and_reruns_end_where_the_uninterrupted_run_ends(judge, plans, tmp_path):
@@ -36,6 +37,24 @@ def test_kills_and_reruns_end_where_the_uninterrupted_run_ends(judge, plans, tmp
     assert figures["kills_delivered"] == len(plans) and not figures["failures"]
     assert all(figures["checks"].values()), figures["checks"]
     assert figures["survived_with_nothing_lost"] == len(plans)
+    assert figures["graceful_stops_delivered"] == sum(p.startswith("term") for p in plans)
     if judge == "openai":  # only requests in flight at a kill are paid again
         requests = figures["requests"]
         assert requests["uninterrupted"] > 0 and 0 <= requests["repaid"] <= 4 * len(plans)
+
+
+def test_a_first_signal_stops_at_the_episode_end_and_a_second_at_once() -> None:
+    import signal
+
+    from goalladder.stopping import StopRequest
+
+    stop = StopRequest()
+    stop.install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.at_episode_end and not stop.now
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.now
+    finally:
+        stop.restore()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL

@@ -225,3 +225,32 @@ def test_bad_judge_config_is_a_setup_error(field: dict[str, float]) -> None:
 
     with pytest.raises(JudgeSetupError, match="judge config"):
         JudgeConfig(**field)
+
+
+def test_a_checkpoint_keeps_answers_in_flight_untaken_and_uncounted(server, tmp_path) -> None:
+    """A checkpoint written between a session's queries and the next session takes nothing:
+    the resumed pool hands over the same answers, counted then, as the uninterrupted one."""
+    from goalladder.runs import load_checkpoint, save_checkpoint
+
+    server.post(Reply(200, openai_text(OK), delay_s=0.2))
+    config = openai_config(server, max_concurrency=4)
+    pool = build_judge_pool(config, run_dir=None, seed=0)
+    for value in range(3):
+        pool.submit(colour_query(value), tag=(value, "ranking", 7, 8))
+    before = pool.stats
+    save_checkpoint(tmp_path, {"step": 0, "pool": pool.state_dict()})  # waits for the answers
+    assert pool.stats == {**before, "pending": 3.0}  # none taken, none counted
+    resumed = build_judge_pool(config, run_dir=None, seed=0)
+    checkpoint = load_checkpoint(tmp_path)  # as a run loads it: weights_only
+    assert checkpoint is not None
+    resumed.load_state_dict(checkpoint["pool"])
+    assert resumed.stats == pool.stats
+    original, restored = pool.poll(), resumed.poll()
+    assert [tag for tag, _, _ in restored] == [tag for tag, _, _ in original]
+    for (_, query, answer), (_, query_back, answer_back) in zip(original, restored, strict=True):
+        assert np.array_equal(query.first.frame, query_back.first.frame)
+        assert (answer_back.verdict, answer_back.raw) == (answer.verdict, answer.raw)
+    assert resumed.stats == pool.stats and pool.stats["queries"] == 3
+    assert pool.stats["pending"] == 0
+    pool.close()
+    resumed.close()

@@ -14,6 +14,9 @@ A plan is ``WHAT:WHERE:N`` (the N-th such moment since the process started):
 - ``kill:relabel:N``    SIGKILL inside the N-th relabelling of the replay
 - ``kill:eval:N``       SIGKILL inside the N-th evaluation, half of its episodes run
 - ``kill:time:S``       SIGKILL S seconds after the start (S may be fractional)
+- ``term:log:N``        SIGTERM once the N-th metrics line is written (a graceful stop: the
+  run ends its episode, checkpoints and exits 0)
+- ``term:time:S``       SIGTERM S seconds after the start
 - ``nan:update:N``      the N-th SAC update diverges (its critic's weights become NaN)
 
 Nothing here is imported by training; the hooks replace functions in this process only.
@@ -30,12 +33,12 @@ from dataclasses import dataclass
 from typing import Any
 
 WHERE = ("checkpoint", "log", "judge", "relabel", "eval", "time")
-_PLANTS = {"kill": WHERE, "nan": ("update",)}
+_PLANTS = {"kill": WHERE, "nan": ("update",), "term": ("log", "time")}
 
 
 @dataclass(frozen=True)
 class Plan:
-    what: str  # "kill" or "nan"
+    what: str  # "kill", "term" or "nan"
     where: str
     at: float  # the N-th moment, or seconds for "time"
 
@@ -58,6 +61,10 @@ def _die() -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+def _ask_to_stop() -> None:
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 class _Counter:
     def __init__(self, at: float) -> None:
         self.at, self.seen, self._lock = int(at), 0, threading.Lock()
@@ -70,6 +77,14 @@ class _Counter:
 
 def install(plan: Plan) -> None:
     """Plant ``plan`` in this process (before the command runs)."""
+    if plan.what == "term":
+        if plan.where == "time":
+            timer = threading.Timer(plan.at, _ask_to_stop)
+            timer.daemon = True
+            timer.start()
+        else:
+            _plant_after_metrics_lines(_Counter(plan.at))
+        return
     if plan.where == "time":
         timer = threading.Timer(plan.at, _die)
         timer.daemon = True
@@ -122,6 +137,20 @@ def _plant_in_metrics_lines(counter: _Counter) -> None:
             self._file.flush()
             _die()
         return original(self, step, metrics)
+
+    MetricsLogger.log = log  # type: ignore[method-assign]
+
+
+def _plant_after_metrics_lines(counter: _Counter) -> None:
+    from goalladder.monitor import MetricsLogger
+
+    original = MetricsLogger.log
+
+    def log(self: MetricsLogger, step: int, metrics: dict[str, Any]) -> dict[str, float]:
+        logged = original(self, step, metrics)
+        if counter.hit():
+            _ask_to_stop()
+        return logged
 
     MetricsLogger.log = log  # type: ignore[method-assign]
 

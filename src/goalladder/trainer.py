@@ -9,13 +9,11 @@ this same loop; they differ only in the reward source.
 from __future__ import annotations
 
 import errno
-import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import gymnasium as gym
@@ -31,6 +29,7 @@ from goalladder.rl.pretrain import RunningStd, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
+from goalladder.stopping import StopRequest
 
 # What a run directory that cannot take more files fails with.
 _DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
@@ -81,7 +80,7 @@ class Trainer:
         self.timers = PhaseTimers()
         self.episode_metrics: dict[str, float] = {}  # the last finished episode's, as logged
         self._checkpoint_due = False
-        self._stop_requested = False
+        self.stop = StopRequest()  # SIGTERM or SIGINT: at the episode's end; a second: now
         self._pictures_seen: dict[str, int] = {}  # goal picture -> mtime last logged
         # One thread does all the training env's rendering (a GL context stays on one thread).
         overlap = cfg.overlap_render if cfg.overlap_render is not None else device.type == "cuda"
@@ -211,22 +210,10 @@ class Trainer:
             self._reference = stored[picks.to(stored.device)]
         return self._reference
 
-    def _install_signal_handlers(self) -> Callable[[], None]:
-        def request_stop(signum: int, frame: FrameType | None) -> None:
-            self._stop_requested = True
-
-        previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
-
-        def restore() -> None:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-
-        return restore
-
     def train(self, logger: MetricsLogger) -> dict[str, Any]:
         cfg = self.cfg
         bar = ProgressBar(cfg.steps, self.step, cfg.progress_bar, f"{cfg.env.name}/{cfg.method}")
-        restore_signals = self._install_signal_handlers()
+        self.stop.install()
         # A resumed run starts a fresh episode; the stored transitions are intact.
         obs, info = self.env.reset(seed=cfg.seed + self.episode)
         episode_start, episode_return, hits = self.replay.total_added, 0.0, []
@@ -235,7 +222,7 @@ class Trainer:
         train_metrics: dict[str, torch.Tensor] = {}
         halted = False
         try:
-            while self.step < cfg.steps and not self._stop_requested:
+            while self.step < cfg.steps and not self.stop.now:
                 # Collect one step with the current policy and store it.
                 with self.timers("act"):
                     action = self._policy_action(obs)
@@ -321,6 +308,8 @@ class Trainer:
                     self._checkpoint_due = False
                     self.wall_time_s = time.perf_counter() - run_start
                     self.checkpoint()
+                if self.stop.at_episode_end and (terminated or truncated):
+                    break  # the checkpoint below falls where an uninterrupted run passes
         except RunHalted:
             halted = True
             raise
@@ -333,7 +322,7 @@ class Trainer:
         finally:
             if self._render_worker is not None:
                 self._render_worker.shutdown(wait=True)
-            restore_signals()
+            self.stop.restore()
             self.wall_time_s = time.perf_counter() - run_start
             bar.close()
             if not halted:

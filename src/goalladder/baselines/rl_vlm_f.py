@@ -221,8 +221,8 @@ class RLVLMFReward:
         deferred = not self.pool.inline
         if step % self.session_every == 0 and len(self.episodes) >= 2:
             # A threaded judge's answers join the labels at fixed steps (the next session,
-            # waiting only if late, or a checkpoint), never as the network delivers them:
-            # the run, killed and resumed or not, then trains on the same labels.
+            # waiting only if late), never as the network delivers them: the run, killed and
+            # resumed or not, then trains on the same labels (a checkpoint keeps them untaken).
             self._apply_answers(self.pool.wait_all() if deferred else self.pool.poll())
             self._ask(replay, self.session_queries)
             if not deferred:
@@ -272,8 +272,6 @@ class RLVLMFReward:
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        if not self.pool.inline:  # the answers in flight, at the checkpoint's fixed step
-            self._apply_answers(self.pool.wait_all())
         n = min(self.labels, self.cfg.label_capacity)
         return {
             "models": self.models.state_dict(),

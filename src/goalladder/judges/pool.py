@@ -7,7 +7,9 @@ answers in microseconds. A judge that raises is answered NO_DECISION, so trainin
 
 The counters (``stats``) count an answer when the run receives it from ``poll`` or
 ``wait_all``, not when the provider sends it: a run that collects answers at fixed steps then
-logs the same counters at every step however fast the network was.
+logs the same counters at every step however fast the network was. A checkpoint
+(``state_dict``) waits for the queries in flight and keeps their answers untaken, so a resumed
+run takes and counts them at the step the uninterrupted run does, wherever the checkpoint fell.
 """
 
 from __future__ import annotations
@@ -17,8 +19,11 @@ import logging
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
+from typing import Any
 
-from goalladder.judges.base import Answer, Judge, Query, Verdict
+import numpy as np
+
+from goalladder.judges.base import Answer, Judge, Observation, Query, Verdict
 from goalladder.judges.wrappers import BudgetJudge, iter_judge_chain, provider_queries
 
 logger = logging.getLogger(__name__)
@@ -87,12 +92,16 @@ class JudgePool:
                 self._count(answer)
         return finished
 
-    def wait_all(self, timeout: float | None = None) -> list[Result]:
-        """Wait up to ``timeout`` seconds for every pending query, then :meth:`poll`."""
+    def settle(self, timeout: float | None = None) -> None:
+        """Wait up to ``timeout`` seconds for every pending query; the answers stay untaken."""
         with self._lock:
             pending = [future for future in self._pending.values() if future is not None]
         if pending:
             wait_futures(pending, timeout=timeout)
+
+    def wait_all(self, timeout: float | None = None) -> list[Result]:
+        """Wait up to ``timeout`` seconds for every pending query, then :meth:`poll`."""
+        self.settle(timeout)
         return self.poll()
 
     @property
@@ -118,16 +127,19 @@ class JudgePool:
         return {f"vlm/{k}": float(v) for k, v in self.stats.items()}
 
     def state_dict(self) -> dict[str, object]:
-        """Counters, plus the state of every wrapped judge that has one (the budget spent,
-        the simulated teacher's random generator), for resuming a run."""
+        """Counters, the answers not yet taken (after waiting for those in flight), and the
+        state of every wrapped judge that has one (the budget spent, the simulated teacher's
+        random generator), for resuming a run."""
+        self.settle()
         with self._lock:
             counters = dict(self._counters)
+            untaken = [_result_state(result) for result in self._finished]
         judges = [
             {"type": type(link).__name__, "state": save()}
             for link in iter_judge_chain(self.judge)
             if callable(save := getattr(link, "state_dict", None))
         ]
-        return {"counters": counters, "judges": judges}
+        return {"counters": counters, "untaken": untaken, "judges": judges}
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         counters = state.get("counters", {})
@@ -135,6 +147,10 @@ class JudgePool:
             if isinstance(counters, dict):
                 for key in _COUNTERS:
                     self._counters[key] = float(counters.get(key, 0.0))
+            untaken = state.get("untaken", [])
+            self._finished = (
+                [_result_of(entry) for entry in untaken] if isinstance(untaken, list) else []
+            )
         saved = state.get("judges", [])
         links = [
             link
@@ -197,3 +213,37 @@ class JudgePool:
         counters["input_tokens"] += answer.input_tokens
         counters["output_tokens"] += answer.output_tokens
         counters["latency_s"] += answer.latency_s
+
+
+# -- answers in a checkpoint (plain types only: checkpoints load with weights_only=True) -----
+
+
+def _result_state(result: Result) -> dict[str, Any]:
+    tag, query, answer = result
+    extra = {k: v for k, v in answer.extra.items() if v is None or isinstance(v, (str, int, float))}
+    return {
+        "tag": tag,  # ints and strings, or tuples of them
+        "frames": [np.array(query.first.frame), np.array(query.second.frame)],
+        "progress": [float(query.first.progress), float(query.second.progress)],
+        "instruction": query.instruction,
+        "verdict": int(answer.verdict),
+        "answer": {
+            "raw": answer.raw,
+            "latency_s": answer.latency_s,
+            "input_tokens": answer.input_tokens,
+            "output_tokens": answer.output_tokens,
+            "cost_usd": answer.cost_usd,
+            "cached": answer.cached,
+            "error": answer.error,
+            "extra": extra,
+        },
+    }
+
+
+def _result_of(entry: dict[str, Any]) -> Result:
+    first, second = (
+        Observation(frame, progress)
+        for frame, progress in zip(entry["frames"], entry["progress"], strict=True)
+    )
+    answer = Answer(Verdict(int(entry["verdict"])), **entry["answer"])
+    return entry["tag"], Query(first, second, entry["instruction"]), answer

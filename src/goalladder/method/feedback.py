@@ -10,10 +10,10 @@ When answers are applied decides whether a run can be reproduced:
   each answer is applied before the next query is asked, so a session is synchronous.
 - A threaded pool (a real VLM) answers whenever the provider does. Applying answers as they
   arrive would make the run depend on the network's timing, so a session's answers are
-  held and applied, in the order they were asked, at the start of the next session: at a
-  fixed step, waiting only if the VLM is late. A checkpoint first waits for the answers in
-  flight and keeps them, so a resumed run applies them at the same step as an uninterrupted
-  one, and asks the judge (and its cache) the same queries in the same order.
+  taken and applied, in the order they were asked, at the start of the next session: at a
+  fixed step, waiting only if the VLM is late. A checkpoint waits for the answers in flight
+  and the pool keeps them untaken, so a resumed run applies them at the same step as an
+  uninterrupted one, and asks the judge (and its cache) the same queries in the same order.
 """
 
 from __future__ import annotations
@@ -42,14 +42,13 @@ class FeedbackSession:
         self.admitted = 0
         """Observations that entered the buffer through discovery, over the run."""
         self._asked = 0  # queries submitted over the run: their order of application
-        self._held: list[Result] = []  # answers received, to apply at the next session
+        self._held: list[Result] = []  # answers an older checkpoint held, for the next session
 
     def run(self, observations: Sequence[Observation], step: int) -> None:
         """Apply the previous session's answers (deferred mode), then ask the discovery
         comparisons of ``observations`` and the ranking pairs."""
         if self.deferred:
-            self.settle()
-            self._apply(self._held, step)
+            self._apply(self._held + self.pool.wait_all(), step)
             self._held = []
         for seen in observations:
             # Against the top goal as it stands now: in greedy mode with an inline judge the
@@ -70,15 +69,10 @@ class FeedbackSession:
 
     def apply_answers(self, step: int) -> None:
         """Apply the answers that have arrived (inline pool; never blocks). A deferred
-        session collects them at the next session instead (``settle``), so what the run has
-        received, and counts, at any step does not depend on the network's timing."""
+        session takes them at the next session instead, so what the run has received, and
+        counts, at any step does not depend on the network's timing."""
         if not self.deferred:
             self._apply(self.pool.poll(), step)
-
-    def settle(self) -> None:
-        """Wait for the answers in flight and hold them (before a checkpoint)."""
-        if self.deferred:
-            self._held.extend(self.pool.wait_all())
 
     def _apply(self, results: list[Result], step: int) -> None:
         for tag, query, answer in sorted(results, key=lambda r: cast(tuple, r[0])[0]):
@@ -95,22 +89,8 @@ class FeedbackSession:
 
     # -- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        """The counters and the held answers (call ``settle`` first to include those in
-        flight). Ranking answers need only the candidates' uids; discovery ones the frame."""
-        held = []
-        for tag, query, answer in self._held:
-            order, kind, *uids = cast(tuple, tag)
-            held.append(
-                {
-                    "order": int(order),
-                    "kind": kind,
-                    "uids": np.array(uids, dtype=np.int64),
-                    "frame": query.second.frame if kind == DISCOVERY else None,
-                    "progress": float(query.second.progress),
-                    "verdict": int(answer.verdict),
-                }
-            )
-        return {"admitted": self.admitted, "asked": self._asked, "held": held}
+        """The counters (the answers in flight are the pool's to keep)."""
+        return {"admitted": self.admitted, "asked": self._asked}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         from goalladder.judges.base import Answer
@@ -118,7 +98,7 @@ class FeedbackSession:
         self.admitted = int(state["admitted"])
         self._asked = int(state.get("asked", 0))
         self._held = []
-        for entry in state.get("held", []):
+        for entry in state.get("held", []):  # answers held by checkpoints of older versions
             frame = entry["frame"] if entry["frame"] is not None else np.zeros((1, 1, 3), np.uint8)
             seen = Observation(frame=frame, progress=float(entry["progress"]))
             query = Query(first=seen, second=seen, instruction=self.instruction)

@@ -330,9 +330,7 @@ class GoalLadderReward:
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        if self.feedback is not None:
-            self.feedback.settle()  # answers in flight are kept, to apply at their step
-        return {
+        return {  # the pool keeps the answers in flight, to be taken at their step
             "goals": self.goals.state_dict(),
             "vae": None if self.vae is None else self.vae.state_dict(),
             "encoder": None if self.encoder is None else self.encoder.state_dict(),
