@@ -350,6 +350,7 @@ class GoalLadderReward:
             "rng": self.rng.bit_generator.state,
             "feedback": None if self.feedback is None else self.feedback.state_dict(),
             "relabels": self.relabels,
+            "last_vae": {k: float(v) for k, v in self._last_vae.items()},  # as logged
             "observers": {type(o).__name__: o.state_dict() for o in self.observers},
         }
 
@@ -370,6 +371,7 @@ class GoalLadderReward:
                 uid=state["target_uid"],
             )
         self.latest_episode = state["latest_episode"]
+        self._last_vae = {k: torch.tensor(v) for k, v in state.get("last_vae", {}).items()}
         if self.pool is not None:
             self.pool.load_state_dict(state["pool"])
         if self.feedback is not None:
