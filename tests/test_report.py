@@ -186,3 +186,26 @@ def test_configs_of_other_code_versions_are_read_against_todays_schema() -> None
     assert group_key(older) == group_key(today)
     older["goalladder"]["buffer_capacity"] = 25  # a real difference still keeps them apart
     assert group_key(older) != group_key(today)
+
+
+def test_one_preset_on_two_suites_is_one_configuration_across_tasks() -> None:
+    """The cpu preset sizes Gym and Metaworld runs differently and the teacher's scale is
+    the task's: carried from task to task, the configuration is still one; a field set apart
+    from the preset is what tells two apart."""
+    from goalladder.methods import default_config
+    from goalladder.report.collect import Run, group_runs, method_labels
+    from goalladder.runs import to_jsonable
+
+    configs = [to_jsonable(default_config(env, "goalladder", "cpu")) for env in
+               ("cartpole", "drawer-close", "button-press-topdown")]  # fmt: skip
+    assert configs[0]["goalladder"]["feedback_every"] != configs[1]["goalladder"]["feedback_every"]
+    assert len({method_key(c) for c in configs}) == 1
+    changed = json.loads(json.dumps(configs[1]))
+    changed["goalladder"]["target_goals"] = 5
+    assert method_key(changed) != method_key(configs[1])
+    runs = [Run(Path(f"run{i}"), c, [], None, None) for i, c in enumerate([*configs, changed])]
+    labels = sorted(set(method_labels(group_runs(runs)).values()))
+    assert labels == [
+        "goalladder[goalladder.target_goals=1]",
+        "goalladder[goalladder.target_goals=5]",
+    ]

@@ -199,11 +199,35 @@ def group_key(config: Mapping[str, Any]) -> str:
     return json.dumps(learned_config(config), sort_keys=True, default=str)
 
 
+@functools.cache
+def _preset_defaults(task: str, method: str, preset: str) -> dict[str, Any] | None:
+    from goalladder.errors import ConfigError
+    from goalladder.methods import default_config
+    from goalladder.runs import to_jsonable
+
+    try:
+        return learned_config(to_jsonable(default_config(task, method, preset)))
+    except (ConfigError, KeyError, ValueError):  # a task or method this version lacks
+        return None
+
+
+def across_tasks(fields: Mapping[str, Any]) -> dict[str, Any]:
+    """A configuration's fields as it is carried from task to task: the method, the preset,
+    and the fields set apart from the preset's value for the task (a preset sizes its runs
+    and networks by the task's suite, and the teacher's scale is the task's)."""
+    method, preset = str(fields.get("method")), str(fields.get("preset"))
+    base = _preset_defaults(str(fields.get("env.name")), method, preset)
+    kept = {
+        name: value
+        for name, value in fields.items()
+        if name != "env.name" and (base is None or _show(base.get(name, UNSET)) != _show(value))
+    }
+    return {"method": method, "preset": preset, **kept}
+
+
 def method_key(config: Mapping[str, Any]) -> str:
     """A group's key without its task: equal for one configuration run on several tasks."""
-    fields = learned_config(config)
-    fields.pop("env.name", None)
-    return json.dumps(fields, sort_keys=True, default=str)
+    return json.dumps(across_tasks(learned_config(config)), sort_keys=True, default=str)
 
 
 def _show(value: Any) -> str:
@@ -248,16 +272,16 @@ def method_labels(groups: Sequence[Group]) -> dict[str, str]:
     """Each group's label across tasks (keyed by group key): the method, and the fields in
     which configurations of that method differ other than the task. Groups of several tasks
     with one method label ran one configuration, and are aggregated together."""
-    by_method: dict[str, dict[str, dict[str, Any]]] = {}
+    by_method: dict[str, dict[str, Group]] = {}
     for group in groups:
-        fields = dict(group.config)
-        fields.pop("env.name", None)
-        by_method.setdefault(group.method, {})[method_key(group.runs[0].config)] = fields
+        by_method.setdefault(group.method, {})[method_key(group.runs[0].config)] = group
     label_of_key: dict[str, str] = {}
-    for method, configs in by_method.items():
-        keys = sorted(configs)
-        labels = diff_labels(method, [configs[k] for k in keys])
-        label_of_key.update(zip(keys, labels, strict=True))
+    for method, family in by_method.items():
+        keys = sorted(family)
+        # The fields some configuration sets apart from its preset, with each one's value.
+        names = {name for key in keys for name in across_tasks(family[key].config)}
+        configs = [{n: family[k].config.get(n, UNSET) for n in sorted(names)} for k in keys]
+        label_of_key.update(zip(keys, diff_labels(method, configs), strict=True))
     return {group.key: label_of_key[method_key(group.runs[0].config)] for group in groups}
 
 
