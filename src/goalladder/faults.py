@@ -77,18 +77,13 @@ class _Counter:
 
 def install(plan: Plan) -> None:
     """Plant ``plan`` in this process (before the command runs)."""
-    if plan.what == "term":
-        if plan.where == "time":
-            timer = threading.Timer(plan.at, _ask_to_stop)
-            timer.daemon = True
-            timer.start()
-        else:
-            _plant_after_metrics_lines(_Counter(plan.at))
-        return
     if plan.where == "time":
-        timer = threading.Timer(plan.at, _die)
+        timer = threading.Timer(plan.at, _ask_to_stop if plan.what == "term" else _die)
         timer.daemon = True
         timer.start()
+        return
+    if plan.what == "term":
+        _plant_in_metrics_lines(_Counter(plan.at), "term")
         return
     plants = {
         "checkpoint": _plant_in_checkpoint_writes,
@@ -123,7 +118,8 @@ def _plant_in_checkpoint_writes(counter: _Counter) -> None:
     trainer.save_checkpoint = save
 
 
-def _plant_in_metrics_lines(counter: _Counter) -> None:
+def _plant_in_metrics_lines(counter: _Counter, what: str = "kill") -> None:
+    """kill: die half-way through writing the line; term: ask to stop once it is written."""
     import json
 
     from goalladder.monitor import MetricsLogger
@@ -131,26 +127,17 @@ def _plant_in_metrics_lines(counter: _Counter) -> None:
     original = MetricsLogger.log
 
     def log(self: MetricsLogger, step: int, metrics: dict[str, Any]) -> dict[str, float]:
+        if what == "term":
+            logged = original(self, step, metrics)
+            if counter.hit():
+                _ask_to_stop()
+            return logged
         if counter.hit():
             line = json.dumps({"step": step, **{k: str(v) for k, v in metrics.items()}})
             self._file.write(line[: len(line) // 2])
             self._file.flush()
             _die()
         return original(self, step, metrics)
-
-    MetricsLogger.log = log  # type: ignore[method-assign]
-
-
-def _plant_after_metrics_lines(counter: _Counter) -> None:
-    from goalladder.monitor import MetricsLogger
-
-    original = MetricsLogger.log
-
-    def log(self: MetricsLogger, step: int, metrics: dict[str, Any]) -> dict[str, float]:
-        logged = original(self, step, metrics)
-        if counter.hit():
-            _ask_to_stop()
-        return logged
 
     MetricsLogger.log = log  # type: ignore[method-assign]
 
