@@ -92,6 +92,9 @@ def test_killed_sweep_reruns_without_redoing_finished_runs(tmp_path):
     assert all(run_status(r) == "done" for r in runs)
     dry = subprocess.run([*CLI, "sweep", str(path), "--dry-run"], capture_output=True, text=True)
     assert dry.stdout.count("done") == 2
+    # Asked for more steps, a finished run is partial again: the rerun resumes it.
+    longer = load_experiment(write_experiment(tmp_path, GRID.replace("300", "450"))).runs()
+    assert [run_status(r) for r in longer] == ["partial", "partial"]
 
 
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path):

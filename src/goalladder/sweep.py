@@ -183,16 +183,24 @@ def check_runs(runs: Iterable[RunSpec]) -> None:
             raise ConfigError(f"{run.label}: {error}") from None
 
 
+def requested_steps(run: RunSpec) -> int:
+    """The steps the experiment asks of the run (its preset's, or its overrides')."""
+    from goalladder.cli import train_config_from_argv
+
+    with contextlib.redirect_stderr(io.StringIO()):
+        return int(train_config_from_argv(list(run.argv)).steps)
+
+
 def run_status(run: RunSpec) -> Status:
+    """done: trained as far as the experiment asks (a run finished at fewer steps, then asked
+    for more, is partial: the rerun resumes it); partial: a checkpoint; new: nothing yet."""
     summary = run.run_dir / "summary.json"
-    config = run.run_dir / "config.json"
-    if summary.exists() and config.exists():
+    if summary.exists():
         try:
             done = json.loads(summary.read_text())["steps"]
-            wanted = json.loads(config.read_text())["steps"]
         except (OSError, ValueError, KeyError):
             return "partial"
-        if done >= wanted:
+        if done >= requested_steps(run):
             return "done"
     return "partial" if has_checkpoint(run.run_dir) else "new"
 
