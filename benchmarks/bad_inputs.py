@@ -34,6 +34,21 @@ def foreign_run(folder: Path) -> None:
     (run / "checkpoint.pt").write_bytes(b"not read: the config already differs")
 
 
+def run_of_other_settings(folder: Path) -> None:
+    """A debug GoalLadder run of cartpole with another reward exponent, and its checkpoint."""
+    import json
+
+    from goalladder.methods import default_config
+    from goalladder.runs import to_jsonable
+
+    config = to_jsonable(default_config("cartpole", "goalladder", "debug"))
+    config["goalladder"]["reward_gamma"] = 5.0
+    run = folder / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(config))
+    (run / "checkpoint.pt").write_bytes(b"not read: the settings already differ")
+
+
 def garbage_run(folder: Path) -> None:
     run = folder / "run"
     run.mkdir()
@@ -121,6 +136,12 @@ CASES = [
     ),
     Case(
         "run directory of another config", train(), "holds a run with method='oracle'", foreign_run
+    ),
+    Case(
+        "resuming a run with other settings",
+        train("--steps", "900"),
+        "holds a run with other settings (goalladder.reward_gamma: 5.0 -> 20.0)",
+        run_of_other_settings,
     ),
     Case(
         "unwritable run directory",

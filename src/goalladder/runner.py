@@ -97,6 +97,9 @@ def run_dir_of(cfg: TrainConfig) -> Path:
     return cfg.run_dir if cfg.run_dir is not None else cfg.default_run_dir()
 
 
+RESUMABLE_CHANGES = frozenset({"steps"})  # what a rerun may change in a run it resumes
+
+
 def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
     """A checkpoint of a different run in the same directory is refused, not overwritten."""
     stored = run_dir / "config.json"
@@ -113,6 +116,25 @@ def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
     if old["env"]["name"] != cfg.env.name:
         raise ConfigError(
             f"{run_dir} holds a run of {old['env']['name']!r}; use --fresh or another --run-dir"
+        )
+    # Resuming with other settings would mix two configurations in one run; only its length
+    # may change (extending a run). Settings are read as the report reads them (older
+    # config.json files against today's schema; where it writes or how fast: not compared).
+    from goalladder.report.collect import learned_config
+
+    before, after = learned_config(old), learned_config(new)
+    changed = [
+        name
+        for name in sorted(after)
+        if name not in RESUMABLE_CHANGES
+        and json.dumps(before.get(name), default=str) != json.dumps(after[name], default=str)
+    ]
+    if changed:
+        shown = ", ".join(f"{n}: {before.get(n)!r} -> {after[n]!r}" for n in changed[:3])
+        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
+        raise ConfigError(
+            f"{run_dir} holds a run with other settings ({shown}{more}); rerun it with its "
+            "own settings, or use --fresh or another --run-dir"
         )
 
 
