@@ -252,5 +252,10 @@ def test_a_checkpoint_keeps_answers_in_flight_untaken_and_uncounted(server, tmp_
         assert (answer_back.verdict, answer_back.raw) == (answer.verdict, answer.raw)
     assert resumed.stats == pool.stats and pool.stats["queries"] == 3
     assert pool.stats["pending"] == 0
+    # At a run's end its totals include the answers it will not use, counted once.
+    pool.submit(colour_query(9), tag=(3, "ranking", 7, 8))
+    pool.count_arrived()
+    assert pool.stats["queries"] == 4 and pool.stats["pending"] == 1
+    assert len(pool.poll()) == 1 and pool.stats["queries"] == 4
     pool.close()
     resumed.close()

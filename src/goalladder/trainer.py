@@ -326,6 +326,8 @@ class Trainer:
             self.wall_time_s = time.perf_counter() - run_start
             bar.close()
             if not halted:
+                if self.step >= cfg.steps:
+                    self.reward.finish()
                 self.checkpoint()
         return self.summary()
 

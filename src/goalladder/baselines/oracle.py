@@ -34,5 +34,8 @@ class OracleReward:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         pass
 
+    def finish(self) -> None:
+        pass  # no judge
+
     def close(self) -> None:
         pass

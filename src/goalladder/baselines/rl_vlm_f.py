@@ -305,6 +305,9 @@ class RLVLMFReward:
         self.rng.bit_generator.state = state["rng"]
         self._last = {k: float(v) for k, v in state.get("last_update", {}).items()}
 
+    def finish(self) -> None:
+        self.pool.count_arrived()
+
     def close(self) -> None:
         self.pool.close()
 

@@ -149,6 +149,9 @@ class RoboCLIPReward:
         self.last_reward = float(state["last_reward"])
         self.encode_seconds = float(state["encode_seconds"])
 
+    def finish(self) -> None:
+        pass  # no judge
+
     def close(self) -> None:
         pass
 

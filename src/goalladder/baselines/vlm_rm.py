@@ -236,6 +236,9 @@ class VLMRMReward:
                     "resume with the same settings, or start over with --fresh"
                 )
 
+    def finish(self) -> None:
+        pass  # no judge
+
     def close(self) -> None:
         on_gpu = self._encoder is not None and self._encoder.device.type == "cuda"
         self._encoder = None  # the model's memory goes with its last reference

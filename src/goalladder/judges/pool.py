@@ -66,6 +66,7 @@ class JudgePool:
         self._pending: dict[int, Future[None] | None] = {}
         self._tickets = itertools.count()
         self._finished: list[Result] = []
+        self._counted_untaken = 0  # the first ones of _finished, counted by count_arrived
         self._counters = dict.fromkeys(_COUNTERS, 0.0)
         self._closed = False
 
@@ -88,9 +89,19 @@ class JudgePool:
         """Answers finished since the last poll (never blocks)."""
         with self._lock:
             finished, self._finished = self._finished, []
-            for _, _, answer in finished:
+            for _, _, answer in finished[self._counted_untaken :]:
                 self._count(answer)
+            self._counted_untaken = 0
         return finished
+
+    def count_arrived(self) -> None:
+        """Wait for the queries in flight and count every answer not taken yet, leaving it to
+        be taken (at the end of a run: its totals then include what it paid for last)."""
+        self.settle()
+        with self._lock:
+            for _, _, answer in self._finished[self._counted_untaken :]:
+                self._count(answer)
+            self._counted_untaken = len(self._finished)
 
     def settle(self, timeout: float | None = None) -> None:
         """Wait up to ``timeout`` seconds for every pending query; the answers stay untaken."""
@@ -139,7 +150,12 @@ class JudgePool:
             for link in iter_judge_chain(self.judge)
             if callable(save := getattr(link, "state_dict", None))
         ]
-        return {"counters": counters, "untaken": untaken, "judges": judges}
+        return {
+            "counters": counters,
+            "untaken": untaken,
+            "counted_untaken": self._counted_untaken,
+            "judges": judges,
+        }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         counters = state.get("counters", {})
@@ -151,6 +167,7 @@ class JudgePool:
             self._finished = (
                 [_result_of(entry) for entry in untaken] if isinstance(untaken, list) else []
             )
+            self._counted_untaken = int(state.get("counted_untaken", 0))  # type: ignore[call-overload]
         saved = state.get("judges", [])
         links = [
             link

@@ -386,6 +386,10 @@ class GoalLadderReward:
             if type(observer).__name__ in saved:
                 observer.load_state_dict(saved[type(observer).__name__])
 
+    def finish(self) -> None:
+        if self.pool is not None:
+            self.pool.count_arrived()
+
     def close(self) -> None:
         if self.pool is not None:
             self.pool.close()
