@@ -97,7 +97,9 @@ def run_dir_of(cfg: TrainConfig) -> Path:
     return cfg.run_dir if cfg.run_dir is not None else cfg.default_run_dir()
 
 
-RESUMABLE_CHANGES = frozenset({"steps"})  # what a rerun may change in a run it resumes
+# What a rerun may change in a run it resumes: its length, and with it the replay's capacity
+# (which follows the length by default; the replay refuses a capacity its ring cannot take).
+RESUMABLE_CHANGES = frozenset({"steps", "replay_capacity"})
 
 
 def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
