@@ -38,19 +38,13 @@ import torch
 from goalladder.config import TrainConfig, from_jsonable
 from goalladder.envs import ENV_SPECS
 from goalladder.evaluation import render_frame
+from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric
-from goalladder.report.plots import _pyplot, read_metrics
+from goalladder.report.plots import _pyplot, run_curve
 from goalladder.runner import build_agent, build_reward_source, make_env_of
 from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "reward_in_runs"
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    if len(a) < 3 or a.std() == 0 or b.std() == 0:
-        return float("nan")
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    return float(np.corrcoef(ra, rb)[0, 1])
 
 
 def replay_figures(replay: dict[str, Any]) -> dict[str, float]:
@@ -61,7 +55,7 @@ def replay_figures(replay: dict[str, Any]) -> dict[str, float]:
     return {
         "replay_reward_mean": float(reward.mean()),
         "replay_share_paid": float((reward > 0.01).mean()),
-        "replay_spearman": spearman(reward, progress),
+        "replay_spearman": rank_correlation(torch.from_numpy(reward), torch.from_numpy(progress)),
         "replay_reward_top10_progress": float(reward[top].mean()),
         "replay_reward_rest": float(reward[~top].mean()) if (~top).any() else float("nan"),
     }
@@ -147,16 +141,6 @@ def policy_figures(run_dir: Path, cfg: TrainConfig, state: dict[str, Any], episo
     }
 
 
-def curves(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
-    out: dict[str, list[tuple[int, float]]] = {"reward/mean": [], "reward/progress_corr": []}
-    for row in read_metrics(run_dir):
-        for key, points in out.items():
-            value = row.get(key)
-            if value is not None and np.isfinite(value) and (not points or points[-1][1] != value):
-                points.append((int(row["step"]), float(value)))
-    return out
-
-
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.4), sharex=True)
@@ -200,7 +184,7 @@ def main() -> None:
         row |= policy_figures(run_dir, cfg, state, args.episodes)
         if args.orderings:
             row |= orderings(run_dir, cfg, state)
-        row["curves"] = curves(run_dir)
+        row["curves"] = run_curve(run_dir, ("reward/mean", "reward/progress_corr")).series
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k != "curves"}), flush=True)
     header = (

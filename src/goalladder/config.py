@@ -174,7 +174,8 @@ class TrainConfig:
     option, no learning figure: tests/test_train.py checks the offline mirror holds the
     same lines and that a resumed run continues the same W&B run."""
     wandb_project: str = "goalladder"
-    """The W&B project the run is logged to (with --wandb)."""
+    """The W&B project the run is logged to (with --wandb). A logging option, no learning
+    figure: it names where the lines go (tests/test_train.py runs the offline mirror)."""
     progress_bar: bool = True
     """Show a progress bar (steps/s, evaluation success, queries, ETA) on stderr."""
     overlap_render: bool | None = None

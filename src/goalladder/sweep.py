@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import io
 import json
 import os
@@ -185,10 +186,15 @@ def check_runs(runs: Iterable[RunSpec]) -> None:
 
 def requested_steps(run: RunSpec) -> int:
     """The steps the experiment asks of the run (its preset's, or its overrides')."""
+    return _steps_of(run.argv)
+
+
+@functools.cache
+def _steps_of(argv: tuple[str, ...]) -> int:  # parsed once: run_status is polled
     from goalladder.cli import train_config_from_argv
 
     with contextlib.redirect_stderr(io.StringIO()):
-        return int(train_config_from_argv(list(run.argv)).steps)
+        return int(train_config_from_argv(list(argv)).steps)
 
 
 def run_status(run: RunSpec) -> Status:

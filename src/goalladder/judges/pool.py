@@ -88,9 +88,8 @@ class JudgePool:
     def poll(self) -> list[Result]:
         """Answers finished since the last poll (never blocks)."""
         with self._lock:
+            self._count_uncounted()
             finished, self._finished = self._finished, []
-            for _, _, answer in finished[self._counted_untaken :]:
-                self._count(answer)
             self._counted_untaken = 0
         return finished
 
@@ -99,9 +98,7 @@ class JudgePool:
         be taken (at the end of a run: its totals then include what it paid for last)."""
         self.settle()
         with self._lock:
-            for _, _, answer in self._finished[self._counted_untaken :]:
-                self._count(answer)
-            self._counted_untaken = len(self._finished)
+            self._count_uncounted()
 
     def settle(self, timeout: float | None = None) -> None:
         """Wait up to ``timeout`` seconds for every pending query; the answers stay untaken."""
@@ -212,6 +209,12 @@ class JudgePool:
             if ticket is not None:
                 self._pending.pop(ticket, None)
             self._finished.append((tag, query, answer))
+
+    def _count_uncounted(self) -> None:
+        """Count the answers arrived and not counted yet (under the lock)."""
+        for _, _, answer in self._finished[self._counted_untaken :]:
+            self._count(answer)
+        self._counted_untaken = len(self._finished)
 
     def _count(self, answer: Answer) -> None:
         counters = self._counters
