@@ -21,8 +21,10 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "chaos.py"
 @pytest.mark.parametrize(
     ("judge", "plans"),
     [
-        ("inline", ["kill:checkpoint:2", "kill:log:3", "term:time:4", "kill:judge:4",
-                    "kill:relabel:1", "kill:eval:1", "kill:time:5"]),
+        # The timed kill comes first, before the first checkpoint on any machine, so the others
+        # fall at the same steps everywhere (a late one can find a fast run already finished).
+        ("inline", ["kill:time:3", "kill:checkpoint:2", "term:log:2", "kill:log:3",
+                    "kill:judge:4", "kill:relabel:1", "kill:eval:1"]),
         ("openai", ["kill:judge:5", "term:log:2", "kill:checkpoint:1", "kill:log:2"]),
     ],
 )  # fmt: skip
