@@ -178,7 +178,7 @@ def main() -> None:
         # A kill cannot take back a request the provider is already answering: those in
         # flight at the kill (at most --judge.max-concurrency) are paid again by the rerun.
         checks["requests_repaid_within_bound"] = 0 <= repaid <= bound
-    result = {
+    figures = {
         "judge": args.judge,
         "method": args.method,
         "steps": args.steps,
@@ -203,9 +203,9 @@ def main() -> None:
         "command": sys.argv,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out, result)
+    write_json_atomic(out, figures)
     print(f"faults delivered {delivered}/{len(plans)} ({stops} graceful stops); survived "
-          f"with nothing lost: {result['survived_with_nothing_lost']}/{delivered}")  # fmt: skip
+          f"with nothing lost: {figures['survived_with_nothing_lost']}/{delivered}")  # fmt: skip
     for name, ok in checks.items():
         print(f"  {name:<26} {'yes' if ok else 'NO'}")
     if server:

@@ -150,7 +150,7 @@ def relabel_at_scale(frame_size: int, frames: int) -> dict[str, float]:
         source.goals.seed_with([block[0]], [0.0], step=0)
         source.target = source.goals.top
         source.metric.fit(source.features(block[:1]), None)
-        assert replay.frames is not None
+        assert replay.frames is not None and source.encoder is not None
         in_memory = np.array(replay.frames[: min(frames, 2048)])
         start = time.perf_counter()
         encode_mean(source.encoder, in_memory, batch_size=cfg.relabel_batch_size)

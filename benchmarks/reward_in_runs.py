@@ -40,7 +40,7 @@ from goalladder.envs import ENV_SPECS
 from goalladder.evaluation import render_frame
 from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric
-from goalladder.report.plots import _pyplot, run_curve
+from goalladder.report.plots import pyplot, run_curve
 from goalladder.runner import build_agent, build_reward_source, make_env_of
 from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
 
@@ -142,7 +142,7 @@ def policy_figures(run_dir: Path, cfg: TrainConfig, state: dict[str, Any], episo
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.4), sharex=True)
     tasks = sorted({row["task"] for row in rows})
     colours = {task: f"C{i}" for i, task in enumerate(tasks)}
@@ -179,7 +179,7 @@ def main() -> None:
         if state is None or not (run_dir / "config.json").exists():
             sys.exit(f"{run_dir} holds no run (config.json and a checkpoint)")
         cfg = from_jsonable(TrainConfig, json.loads((run_dir / "config.json").read_text()))
-        row = {"run": str(run_dir), "task": cfg.env.name, "method": cfg.method}
+        row: dict[str, Any] = {"run": str(run_dir), "task": cfg.env.name, "method": cfg.method}
         row |= {"step": int(state["step"]), **replay_figures(state["replay"])}
         row |= policy_figures(run_dir, cfg, state, args.episodes)
         if args.orderings:

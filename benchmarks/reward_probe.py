@@ -94,7 +94,7 @@ def collect(cfg: TrainConfig, episodes: int, length: int, seed: int) -> dict[str
     data = {k: np.asarray(v) for k, v in out.items()}
     data["success"] = data["success"].astype(bool)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **data)
+    np.savez(path, **data)  # type: ignore[arg-type]  # numpy types savez's kwargs as allow_pickle
     return data
 
 

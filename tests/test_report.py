@@ -188,6 +188,28 @@ def test_configs_of_other_code_versions_are_read_against_todays_schema() -> None
     assert group_key(older) != group_key(today)
 
 
+def test_changed_settings_name_what_a_resume_would_change_and_nothing_else() -> None:
+    """The rule a resume is refused by: the learned settings two configs disagree on, read
+    as the report reads them (where a run writes or how fast it goes is not a change)."""
+    from goalladder.config import TrainConfig
+    from goalladder.learned import changed_settings
+    from goalladder.runs import to_jsonable
+
+    old = to_jsonable(TrainConfig())
+    new = json.loads(json.dumps(old))
+    new["torch_threads"], new["run_dir"], new["judge"]["cache"] = 7, "elsewhere", False
+    assert changed_settings(old, new) == []
+    new["steps"] = old["steps"] * 2
+    new["goalladder"]["buffer_capacity"] = 25
+    assert changed_settings(old, new) == [
+        ("goalladder.buffer_capacity", old["goalladder"]["buffer_capacity"], 25),
+        ("steps", old["steps"], old["steps"] * 2),
+    ]
+    assert [n for n, _, _ in changed_settings(old, new, allowed=frozenset({"steps"}))] == [
+        "goalladder.buffer_capacity"
+    ]
+
+
 def test_one_preset_on_two_suites_is_one_configuration_across_tasks() -> None:
     """The cpu preset sizes Gym and Metaworld runs differently and the teacher's scale is
     the task's: carried from task to task, the configuration is still one; a field set apart

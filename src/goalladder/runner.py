@@ -15,6 +15,7 @@ from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS, make_env
 from goalladder.envs.wrappers import ContinuePastTerminal, check_frame_size
 from goalladder.errors import ConfigError
+from goalladder.learned import changed_settings
 from goalladder.methods import method_spec
 from goalladder.monitor import MetricsLogger, WandbSettings
 from goalladder.reward_source import Parts, RewardSource
@@ -122,17 +123,9 @@ def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
     # Resuming with other settings would mix two configurations in one run; only its length
     # may change (extending a run). Settings are read as the report reads them (older
     # config.json files against today's schema; where it writes or how fast: not compared).
-    from goalladder.report.collect import learned_config
-
-    before, after = learned_config(old), learned_config(new)
-    changed = [
-        name
-        for name in sorted(after)
-        if name not in RESUMABLE_CHANGES
-        and json.dumps(before.get(name), default=str) != json.dumps(after[name], default=str)
-    ]
+    changed = changed_settings(old, new, allowed=RESUMABLE_CHANGES)
     if changed:
-        shown = ", ".join(f"{n}: {before.get(n)!r} -> {after[n]!r}" for n in changed[:3])
+        shown = ", ".join(f"{n}: {a!r} -> {b!r}" for n, a, b in changed[:3])
         more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
         raise ConfigError(
             f"{run_dir} holds a run with other settings ({shown}{more}); rerun it with its "

@@ -25,6 +25,7 @@ from typing import Any
 
 import tyro
 
+from goalladder.learned import IGNORED
 from goalladder.report.aggregate import (
     GroupStats,
     Interval,
@@ -36,7 +37,7 @@ from goalladder.report.aggregate import (
     group_stats,
     run_stats,
 )
-from goalladder.report.collect import IGNORED, Group, ReportError, collect, method_labels
+from goalladder.report.collect import Group, ReportError, collect, method_labels
 from goalladder.report.plots import (
     RunCurve,
     learning_start,

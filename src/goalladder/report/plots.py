@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from types import ModuleType
 
 
-def _pyplot() -> ModuleType:
+def pyplot() -> ModuleType:
     """matplotlib's pyplot, imported when a picture is drawn: importing it writes a font
     cache into HOME, which a command refusing bad input must not."""
     import matplotlib
@@ -43,7 +43,7 @@ def save_goal_buffer_picture(
     count = max(len(ranked), 1)
     columns = min(count, 10)
     rows = (count + columns - 1) // columns
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(rows, columns, figsize=(1.6 * columns, 1.9 * rows), squeeze=False)
     for ax in axes.flat:
         ax.axis("off")
@@ -72,7 +72,7 @@ def save_target_strip(
         return
     picks = sorted({round(i * (len(targets) - 1) / max(columns - 1, 1)) for i in range(columns)})
     shown = [targets[i] for i in picks]
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(shown), figsize=(1.4 * len(shown), 1.8), squeeze=False)
     for ax, (step, frame, progress) in zip(axes[0], shown, strict=True):
         ax.imshow(frame)
@@ -90,7 +90,7 @@ def save_rating_plot(history: Iterable[tuple[int, int, float]], path: Path) -> N
     lines: dict[int, list[tuple[int, float]]] = defaultdict(list)
     for step, uid, rating in history:
         lines[uid].append((step, rating))
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for uid, points in lines.items():
         steps, ratings = zip(*points, strict=True)
@@ -181,7 +181,7 @@ def plot_learning_curves(
 ) -> None:
     """Mean over seeds of each key against env steps, one line per label, with a 95%
     bootstrap confidence band of the mean."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
         for label, curves in runs.items():
@@ -208,7 +208,7 @@ def plot_task_grid(
     band (the paper's main figure)."""
     columns = min(len(tasks), 4) or 1
     rows = (len(tasks) + columns - 1) // columns or 1
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(rows, columns, figsize=(3.6 * columns, 2.8 * rows), squeeze=False)
     for ax in axes.flat[len(tasks) :]:
         ax.axis("off")
@@ -232,7 +232,7 @@ def plot_runs_grid(
     labels = [label for label, curves in runs.items() if curves]
     columns = min(4, max(len(labels), 1))
     rows = (len(labels) + columns - 1) // columns or 1
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(
         rows, columns, figsize=(3.4 * columns, 2.3 * rows), squeeze=False, sharex=True, sharey=True
     )
@@ -268,7 +268,7 @@ def _save_grid(fig: Any, axes: Any, key: str, title: str, path: Path) -> None:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt = _pyplot()
+    plt = pyplot()
     plt.close(fig)
 
 
@@ -288,7 +288,7 @@ def plot_curves_against(
     """One panel, one line per label: the mean over seeds of ``key`` and its 95% bootstrap
     band, against the curves' first coordinate (environment steps, VLM queries). The legend
     sits below the panel, long labels wrapped, so that it covers no curve."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for label, curves in runs.items():
         _draw_mean_band(ax, _wrap(label, 90), curves, key)
@@ -318,7 +318,7 @@ def plot_interval_estimates(
     labels = [_wrap(label, 50) for label in estimates]
     statistics = list(dict.fromkeys(s for by_stat in estimates.values() for s in by_stat))
     height = 0.2 * sum(label.count("\n") + 1 for label in labels) + 0.25 * len(labels) + 1.2
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(
         1,
         max(len(statistics), 1),
