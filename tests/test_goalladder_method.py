@@ -280,3 +280,34 @@ def test_the_exploration_bonus_raises_the_rewards_sac_trains_on(tmp_path):
     _, bonus = train_cartpole_debug(tmp_path / "bonus", 300, *flags, "--exploration-bonus", "5")
     # the critic learns the bonus as value: its Q estimates grow with the added reward
     assert bonus["train/q"] > plain["train/q"] + 1.0
+
+
+def test_a_run_with_the_exploration_bonus_resumes_where_it_would_have_been(tmp_path, monkeypatch):
+    """The bonus's draw of stored states (renewed every so many steps) survives a graceful
+    stop in the middle of its period: the resumed run ends where the uninterrupted one ends."""
+    import goalladder.trainer
+    from goalladder.faults import Plan, install
+    from goalladder.monitor import MetricsLogger
+    from goalladder.runs import last_checkpoint_step
+
+    monkeypatch.setattr(goalladder.trainer, "ENTROPY_REFERENCE_SIZE", 100)
+    monkeypatch.setattr(goalladder.trainer, "ENTROPY_REFERENCE_EVERY", 250)
+    flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels",
+             "--exploration-bonus", "1")  # fmt: skip
+    _, whole = train_cartpole_debug(tmp_path / "whole", 700, *flags)
+    monkeypatch.setattr(MetricsLogger, "log", MetricsLogger.log)  # undone after the test
+    install(Plan.parse("term:log:3"))  # SIGTERM after step 300's line: stop at episode end
+    train_cartpole_debug(tmp_path / "split", 700, *flags)
+    stopped_at = last_checkpoint_step(tmp_path / "split")
+    assert stopped_at is not None and 300 <= stopped_at < 700 and stopped_at % 250 != 0
+    monkeypatch.undo()
+    monkeypatch.setattr(goalladder.trainer, "ENTROPY_REFERENCE_SIZE", 100)
+    monkeypatch.setattr(goalladder.trainer, "ENTROPY_REFERENCE_EVERY", 250)
+    _, resumed = train_cartpole_debug(tmp_path / "split", 700, *flags)
+
+    def learned(line: dict) -> dict:  # timings left out
+        return {
+            k: v for k, v in line.items() if "time" not in k and not k.endswith(("_s", "per_s"))
+        }
+
+    assert learned(resumed) == learned(whole)

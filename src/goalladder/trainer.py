@@ -31,6 +31,10 @@ from goalladder.rl.sac import SAC
 from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
 from goalladder.stopping import StopRequest
 
+# The exploration bonus measures novelty against this many stored states, drawn afresh this
+# often (k-NN over all of 100k would cost more than the SAC update).
+ENTROPY_REFERENCE_SIZE = 10_000
+ENTROPY_REFERENCE_EVERY = 1000
 # What a run directory that cannot take more files fails with.
 _DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
 
@@ -109,6 +113,7 @@ class Trainer:
             "entropy_stats": vars(self.entropy_stats).copy(),
             "pretrain_done": self.pretrain_done,
             "episode_metrics": dict(self.episode_metrics),
+            "entropy_reference": None if self._reference is None else self._reference.cpu(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -127,6 +132,8 @@ class Trainer:
         vars(self.entropy_stats).update(state["entropy_stats"])
         self.pretrain_done = bool(state["pretrain_done"])
         self.episode_metrics = dict(state.get("episode_metrics", {}))
+        reference = state.get("entropy_reference")  # absent from older checkpoints: redrawn
+        self._reference = None if reference is None else reference.to(self.replay.device)
 
     def checkpoint(self) -> None:
         """Write the checkpoint and the policy. A run whose networks went non-finite, or
@@ -199,14 +206,16 @@ class Trainer:
         return self.agent.update(batch)
 
     def _entropy_reference(self) -> torch.Tensor:
-        """The stored states the exploration bonus measures novelty against: all of them up
-        to 10k, else 10k drawn afresh every 1,000 steps (k-NN over 100k would cost more than
-        the SAC update)."""
+        """The stored states the exploration bonus measures novelty against: all of them, or
+        a draw of them renewed every `ENTROPY_REFERENCE_EVERY` steps (checkpointed, so a
+        resume mid-way uses the draw the uninterrupted run used)."""
         stored = self.replay.stored_obs()
-        if len(stored) <= 10_000:
+        if len(stored) <= ENTROPY_REFERENCE_SIZE:
             return stored
-        if self._reference is None or self.step % 1000 == 0:
-            picks = torch.from_numpy(self.rng.choice(len(stored), 10_000, replace=False))
+        if self._reference is None or self.step % ENTROPY_REFERENCE_EVERY == 0:
+            picks = torch.from_numpy(
+                self.rng.choice(len(stored), ENTROPY_REFERENCE_SIZE, replace=False)
+            )
             self._reference = stored[picks.to(stored.device)]
         return self._reference
 
