@@ -295,14 +295,12 @@ def test_a_run_with_the_exploration_bonus_resumes_where_it_would_have_been(tmp_p
     flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels",
              "--exploration-bonus", "1")  # fmt: skip
     _, whole = train_cartpole_debug(tmp_path / "whole", 700, *flags)
-    monkeypatch.setattr(MetricsLogger, "log", MetricsLogger.log)  # undone after the test
-    install(Plan.parse("term:log:3"))  # SIGTERM after step 300's line: stop at episode end
-    train_cartpole_debug(tmp_path / "split", 700, *flags)
+    with pytest.MonkeyPatch.context() as planted:  # the fault, for the first run only
+        planted.setattr(MetricsLogger, "log", MetricsLogger.log)
+        install(Plan.parse("term:log:3"))  # SIGTERM after step 300's line: stop at episode end
+        train_cartpole_debug(tmp_path / "split", 700, *flags)
     stopped_at = last_checkpoint_step(tmp_path / "split")
     assert stopped_at is not None and 300 <= stopped_at < 700 and stopped_at % 250 != 0
-    monkeypatch.undo()
-    monkeypatch.setattr(goalladder.trainer, "ENTROPY_REFERENCE_SIZE", 100)
-    monkeypatch.setattr(goalladder.trainer, "ENTROPY_REFERENCE_EVERY", 250)
     _, resumed = train_cartpole_debug(tmp_path / "split", 700, *flags)
 
     def learned(line: dict) -> dict:  # timings left out
