@@ -68,6 +68,10 @@ class GoalLadderConfig:
     """T of the rating update."""
     pair_selection: Literal["uniform", "top-rivals"] = "uniform"
     """Ranking pairs: uniform (paper) or the top goal against its closest rivals."""
+    discovery_picks: Literal["uniform", "diverse"] = "uniform"
+    """Frames of the latest episode compared with the top goal: M drawn uniformly (paper),
+    or diverse, the M that cover the episode best in pixels, the first the one that changed
+    most from the episode's start (beyond the paper; method/discovery_picks.py)."""
     no_decision_as_draw: bool = False
     """Count a 'no decision' in ranking as a draw (default: no rating change)."""
     reward_gamma: float = 20.0

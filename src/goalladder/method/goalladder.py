@@ -26,6 +26,7 @@ from goalladder.config import GoalLadderConfig
 from goalladder.errors import ConfigError
 from goalladder.judges.base import Observation
 from goalladder.judges.pool import JudgePool
+from goalladder.method.discovery_picks import pick_frames
 from goalladder.method.feedback import FeedbackSession
 from goalladder.method.goal_buffer import Candidate, GoalBuffer
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
@@ -222,7 +223,12 @@ class GoalLadderReward:
 
     def _recent_observations(self, replay: ReplayBuffer) -> list[Observation]:
         assert self.latest_episode is not None and replay.frames is not None
-        picks = self.rng.choice(self.latest_episode, size=self.cfg.queries_per_feedback)
+        episode, count = self.latest_episode, self.cfg.queries_per_feedback
+        if self.cfg.discovery_picks == "uniform":  # the paper's draw, as it always was
+            picks = self.rng.choice(episode, size=count)
+        else:  # the episode's rows are in its order, wrapped ring included
+            frames = replay.frames[episode]
+            picks = episode[pick_frames(self.cfg.discovery_picks, frames, count, self.rng)]
         return [
             Observation(frame=np.array(replay.frames[int(i)]), progress=float(replay.progress[i]))
             for i in picks
