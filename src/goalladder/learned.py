@@ -76,6 +76,12 @@ def learned_config(config: Mapping[str, Any]) -> dict[str, Any]:
     return {name: value for name, value in fields.items() if name not in IGNORED}
 
 
+def shown(value: Any) -> str:
+    """A setting's value as text: strings as they are, anything else as JSON. Two values are
+    the same setting when their texts are equal (a tuple read back as a list included)."""
+    return value if isinstance(value, str) else json.dumps(value, default=str)
+
+
 def changed_settings(
     old: Mapping[str, Any], new: Mapping[str, Any], allowed: frozenset[str] = frozenset()
 ) -> list[tuple[str, Any, Any]]:
@@ -85,6 +91,5 @@ def changed_settings(
     return [
         (name, before.get(name), after[name])
         for name in sorted(after)
-        if name not in allowed
-        and json.dumps(before.get(name), default=str) != json.dumps(after[name], default=str)
+        if name not in allowed and shown(before.get(name)) != shown(after[name])
     ]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from goalladder.learned import learned_config
+from goalladder.learned import learned_config, shown
 
 UNSET = "unset"  # a field missing from a config.json, in labels
 
@@ -162,7 +162,7 @@ def across_tasks(fields: Mapping[str, Any]) -> dict[str, Any]:
     kept = {
         name: value
         for name, value in fields.items()
-        if name != "env.name" and (base is None or _show(base.get(name, UNSET)) != _show(value))
+        if name != "env.name" and (base is None or shown(base.get(name, UNSET)) != shown(value))
     }
     return {"method": method, "preset": preset, **kept}
 
@@ -172,19 +172,15 @@ def method_key(config: Mapping[str, Any]) -> str:
     return json.dumps(across_tasks(learned_config(config)), sort_keys=True, default=str)
 
 
-def _show(value: Any) -> str:
-    return value if isinstance(value, str) else json.dumps(value, default=str)
-
-
 def diff_labels(base: str, configs: Sequence[Mapping[str, Any]]) -> list[str]:
     """``base`` for each of ``configs`` (flat), followed by its values of the fields in which
     they differ: ``goalladder[goalladder.buffer_capacity=25]``."""
     names = sorted({name for config in configs for name in config})
-    differing = [n for n in names if len({_show(c.get(n, UNSET)) for c in configs}) > 1]
+    differing = [n for n in names if len({shown(c.get(n, UNSET)) for c in configs}) > 1]
     if not differing:
         return [base] * len(configs)
     return [
-        f"{base}[{', '.join(f'{n}={_show(c.get(n, UNSET))}' for n in differing)}]" for c in configs
+        f"{base}[{', '.join(f'{n}={shown(c.get(n, UNSET))}' for n in differing)}]" for c in configs
     ]
 
 
