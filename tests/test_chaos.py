@@ -47,16 +47,21 @@ def test_kills_and_reruns_end_where_the_uninterrupted_run_ends(judge, plans, tmp
 
 def test_a_first_signal_stops_at_the_episode_end_and_a_second_at_once() -> None:
     import signal
+    import time
 
     from goalladder.stopping import StopRequest
 
-    stop = StopRequest()
+    before = signal.getsignal(signal.SIGTERM)  # the default, or what an earlier test left
+    stop = StopRequest(same_request_s=0.3)
     stop.install()
     try:
         os.kill(os.getpid(), signal.SIGTERM)
         assert stop.at_episode_end and not stop.now
+        os.kill(os.getpid(), signal.SIGINT)  # a copy of the first (a sweep passing it on)
+        assert not stop.now
+        time.sleep(0.35)
         os.kill(os.getpid(), signal.SIGINT)
         assert stop.now
     finally:
         stop.restore()
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) is before

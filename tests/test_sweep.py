@@ -97,6 +97,55 @@ def test_killed_sweep_reruns_without_redoing_finished_runs(tmp_path):
     assert [run_status(r) for r in longer] == ["partial", "partial"]
 
 
+@pytest.mark.parametrize("to_group", [False, True], ids=["to-the-sweep", "ctrl-c-to-the-group"])
+def test_a_stopped_sweep_stops_its_run_at_an_episode_end_and_the_rerun_resumes(tmp_path, to_group):
+    import torch
+
+    long_grid = GRID.replace('"oracle", "goalladder"', '"oracle"').replace(
+        "seeds = [0]", "seeds = [0, 1]"
+    )
+    long_grid = long_grid.replace(
+        "steps = 300", 'steps = 100000\n"checkpoint-every" = 100000\n"log-every" = 50'
+    )
+    path = write_experiment(tmp_path, long_grid)
+    first, second = load_experiment(path).runs()
+    args = [*CLI, "sweep", str(path), "--workers", "1", "--no-progress-bar"]
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    # A session of its own: a signal to its group reaches the sweep and its child, as a
+    # Ctrl-C in a terminal does, and never this test.
+    process = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True
+    )
+    log, deadline = first.run_dir / "metrics.jsonl", time.time() + 120
+    while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 3):
+        time.sleep(0.1)
+    assert log.exists(), "the first run never logged"
+    if to_group:
+        os.killpg(process.pid, signal.SIGINT)
+    else:
+        process.send_signal(signal.SIGTERM)  # the sweep alone, as a scheduler or `kill` does
+    out, _ = process.communicate(timeout=60)
+    text = out.decode()
+    assert process.returncode == 1, text
+    assert "0 finished, 0 skipped, 0 failed, 2 stopped (rerun to resume)" in text, text
+    assert "stopped before it started: cartpole/oracle/seed1" in text
+    # The child was not killed with its sweep: it wrote the checkpoint at an episode end (the
+    # last stored transition is of the episode just counted), where no periodic one was due.
+    state = torch.load(first.run_dir / "checkpoint.pt", weights_only=False)
+    logged = json.loads(log.read_text().splitlines()[-1])["step"]
+    assert state["step"] >= logged > 0
+    assert int(state["replay"]["episode"][state["step"] - 1]) == state["episode"] - 1
+    assert run_status(first) == "partial" and run_status(second) == "new"
+    # The rerun resumes the first where it stopped and trains the second.
+    resumed = write_experiment(tmp_path, long_grid.replace("100000", str(state["step"] + 100), 1))
+    result = subprocess.run(
+        [*CLI, "sweep", str(resumed), "--workers", "1", "--no-progress-bar"],
+        capture_output=True, text=True, timeout=180, env=env,
+    )  # fmt: skip
+    assert result.returncode == 0 and "2 finished, 0 skipped, 0 failed in" in result.stdout
+    assert json.loads((first.run_dir / "summary.json").read_text())["steps"] == state["step"] + 100
+
+
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path):
     # The second run's judge is an unreachable server: its start-up probe fails (exit 2).
     path = write_experiment(

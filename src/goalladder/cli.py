@@ -326,7 +326,7 @@ def cmd_sweep(argv: list[str]) -> int:
         )
     except ConfigError as error:
         fail(str(error))
-    return 1 if result.failed else 0
+    return 1 if result.failed or result.stopped else 0
 
 
 def cmd_report(argv: list[str]) -> int:

@@ -22,7 +22,9 @@ Each run is an ordinary run directory, ``<runs_root>/<task>/<method>[-<variant>]
 trained by the ``goalladder train`` command in a child process. So a rerun of the sweep
 skips finished runs and resumes interrupted ones, a killed sweep loses only the steps since
 each run's last checkpoint (a child dies with its sweep), and a failing run is reported with
-its error without stopping the others.
+its error without stopping the others. SIGTERM or Ctrl-C stops a local sweep as it stops a
+run: its running runs stop at the end of their episode, checkpointed, and no new one starts
+(a second signal stops them at once); the rerun resumes where each stopped.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ from tqdm import tqdm
 
 from goalladder.config import usable_cores
 from goalladder.errors import ConfigError
-from goalladder.runs import has_checkpoint
+from goalladder.runs import has_checkpoint, last_checkpoint_step
+from goalladder.stopping import SIGNALS as STOP_SIGNALS
 
 Status = Literal["done", "partial", "new"]
 
@@ -226,25 +229,91 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-def run_one(run: RunSpec, torch_threads: int) -> str | None:
+STOPPED = "stopped"  # how the outcome of a run the sweep's stop cut short begins
+
+
+class SweepStop:
+    """SIGTERM / SIGINT to a local sweep: no new run starts, and each running child is sent
+    the signal, so it stops as a run stops (at the end of its episode; at a second signal,
+    at once) while the sweep waits for it. Without this the sweep would die at once and take
+    its children with it, losing their steps since the last checkpoint. A Ctrl-C reaches the
+    children from the terminal too; the trainer counts the two copies as one request."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._children: set[subprocess.Popen[bytes]] = set()
+        # Taken by the workers and by the handler, which runs in the main thread: the main
+        # thread never holds it otherwise, so the handler cannot wait on itself.
+        self._lock = threading.Lock()
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():  # signals need it
+            self._previous = {s: signal.signal(s, self._handle) for s in STOP_SIGNALS}
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if not self.requested:
+            self.requested = True
+            print(
+                "goalladder sweep: stopping: each running run stops at the end of its episode "
+                "(checkpointed) and no new run starts; signal again to stop the runs now",
+                file=sys.stderr,
+                flush=True,
+            )
+        with self._lock:
+            children = list(self._children)
+        for child in children:
+            with contextlib.suppress(ProcessLookupError):
+                child.send_signal(signum)
+
+    def start(self, command: list[str], **popen: Any) -> subprocess.Popen[bytes] | None:
+        """The child, started and watched; None once a stop is requested."""
+        with self._lock:
+            if self.requested:
+                return None
+            child = subprocess.Popen(command, **popen)
+            self._children.add(child)
+            return child
+
+    def done(self, child: subprocess.Popen[bytes]) -> None:
+        with self._lock:
+            self._children.discard(child)
+
+
+def run_one(run: RunSpec, torch_threads: int, stop: SweepStop | None = None) -> str | None:
     """Train one run in a child process; its output goes to RUN_DIR/sweep.log. Returns None
-    on success, else the error's last line."""
+    on success, an outcome beginning with ``STOPPED`` if ``stop`` cut it short or kept it
+    from starting, else the error's last line."""
     run.run_dir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(torch_threads)}
+    stop = stop if stop is not None else SweepStop()  # a Ray task: Ray stops its workers
     with open(run.run_dir / "sweep.log", "ab") as log:
-        process = subprocess.run(
+        child = stop.start(
             train_command(run, torch_threads),
             stdout=log,
             stderr=subprocess.STDOUT,
             env=env,
             preexec_fn=_die_with_parent if sys.platform == "linux" else None,
-            check=False,
         )
-    if process.returncode == 0:
-        return None
+        if child is None:
+            return f"{STOPPED} before it started"
+        try:
+            returncode = child.wait()
+        finally:
+            stop.done(child)
+    if returncode == 0:
+        if run_status(run) == "done":
+            return None
+        kept = last_checkpoint_step(run.run_dir) or 0
+        return f"{STOPPED} at step {kept:,} of {requested_steps(run):,}"
     lines = (run.run_dir / "sweep.log").read_text(errors="replace").strip().splitlines()
     last = lines[-1] if lines else ""
-    return f"exit {process.returncode}: {last}"
+    return f"exit {returncode}: {last}"
 
 
 @dataclass
@@ -252,6 +321,7 @@ class SweepResult:
     done: list[RunSpec] = field(default_factory=list)
     skipped: list[RunSpec] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)  # label -> error
+    stopped: list[RunSpec] = field(default_factory=list)  # cut short or not started: rerun
 
 
 class Progress:
@@ -270,7 +340,7 @@ class Progress:
     def finish(self, error: str | None) -> None:
         with self._lock:
             self.running -= 1
-            self.failed += error is not None
+            self.failed += error is not None and not error.startswith(STOPPED)
             self.bar.update()
             self._show()
 
@@ -286,17 +356,22 @@ def sweep_local(runs: list[RunSpec], workers: int, progress: Progress) -> dict[s
     the workers never oversubscribe the machine."""
     threads = max(1, usable_cores() // workers)
     outcomes: dict[str, str | None] = {}
+    stop = SweepStop()
 
     def work(run: RunSpec) -> None:
         progress.start()
         try:
-            outcomes[run.label] = run_one(run, threads)
+            outcomes[run.label] = run_one(run, threads, stop)
         except Exception as error:  # a run's failure never stops the others
             outcomes[run.label] = f"{type(error).__name__}: {error}"
         progress.finish(outcomes[run.label])
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        list(pool.map(work, runs))
+    stop.install()
+    try:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(work, runs))
+    finally:
+        stop.restore()
     return outcomes
 
 
@@ -371,11 +446,15 @@ def run_sweep(
         error = outcomes.get(run.label, "not run")
         if error is None:
             result.done.append(run)
+        elif error.startswith(STOPPED):
+            result.stopped.append(run)
+            echo(f"  {error}: {run.label}")
         else:
             result.failed[run.label] = error
+    stopped = f", {len(result.stopped)} stopped (rerun to resume)" if result.stopped else ""
     echo(
         f"sweep {experiment.name}: {len(result.done)} finished, {len(result.skipped)} skipped, "
-        f"{len(result.failed)} failed in {time.perf_counter() - start:.0f} s"
+        f"{len(result.failed)} failed{stopped} in {time.perf_counter() - start:.0f} s"
     )
     for label, error in result.failed.items():
         echo(f"  failed {label}: {error}")
