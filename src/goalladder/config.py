@@ -71,7 +71,10 @@ class GoalLadderConfig:
     discovery_picks: Literal["uniform", "diverse"] = "uniform"
     """Frames of the latest episode compared with the top goal: M drawn uniformly (paper),
     or diverse, the M that cover the episode best in pixels, the first the one that changed
-    most from the episode's start (beyond the paper; method/discovery_picks.py)."""
+    most from the episode's start (beyond the paper; method/discovery_picks.py). Measured by
+    benchmarks/discovery_picks.py: on window-open's far-opening episodes it asks about an
+    open frame in 2 of 2 (uniform: 22%); 50k-step pilots on window-open and drawer-open
+    gained no success (exploration rarely reached the task's state)."""
     no_decision_as_draw: bool = False
     """Count a 'no decision' in ranking as a draw (default: no rating change)."""
     reward_gamma: float = 20.0
