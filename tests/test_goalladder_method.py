@@ -282,6 +282,18 @@ def test_the_exploration_bonus_raises_the_rewards_sac_trains_on(tmp_path):
     assert bonus["train/q"] > plain["train/q"] + 1.0
 
 
+def test_per_dimension_entropy_changes_what_the_pretraining_rewards(tmp_path):
+    flags = ("--pretrain-steps", "200", "--goalladder.reward-encoder", "pixels")
+    _, raw = train_cartpole_debug(tmp_path / "raw", 300, *flags)
+    _, scaled = train_cartpole_debug(
+        tmp_path / "scaled", 300, *flags, "--entropy-scale", "per-dimension"
+    )
+    config = json.loads((tmp_path / "scaled" / "config.json").read_text())
+    assert config["entropy_scale"] == "per-dimension"
+    # the same seed and steps; only the intrinsic reward differs, so the critic does too
+    assert np.isfinite(scaled["train/q"]) and scaled["train/q"] != raw["train/q"]
+
+
 def test_a_run_with_the_exploration_bonus_resumes_where_it_would_have_been(tmp_path, monkeypatch):
     """The bonus's draw of stored states (renewed every so many steps) survives a graceful
     stop in the middle of its period: the resumed run ends where the uninterrupted one ends."""

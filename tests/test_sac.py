@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from goalladder.rl.pretrain import knn_distance
+from goalladder.rl.pretrain import RunningStd, knn_distance, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC, Batch, EnsembleLinear, SACConfig
 
@@ -175,6 +175,27 @@ def test_knn_distance_matches_bruteforce():
     got = knn_distance(points, reference, k=5, chunk=7)
     brute = torch.cdist(points, reference).sort(dim=1).values[:, 5]
     assert torch.allclose(got, brute)
+
+
+def test_per_dimension_entropy_finds_the_object_moved_where_raw_finds_the_hand():
+    """Stored states: a hand that sweeps 40 cm and an object moved 2 mm in 5 of 500 states.
+    Raw distances call a hand 5 cm past its range more novel than the object moved 1 cm;
+    per dimension, moving the object is the novelty."""
+    g = torch.Generator().manual_seed(0)
+    hand = torch.rand(500, generator=g) * 0.4 - 0.2
+    thing = torch.randn(500, generator=g) * 1e-6
+    thing[:5] += 0.002
+    stored = torch.stack([hand, thing], dim=1)
+    object_moved = torch.tensor([[0.0, 0.01]])
+    hand_beyond = torch.tensor([[0.25, 0.0]])
+    candidates = torch.cat([object_moved, hand_beyond])
+
+    def novelty(per_dimension: bool) -> torch.Tensor:
+        return state_entropy_reward(candidates, stored, 5, RunningStd(), per_dimension)[:, 0]
+
+    raw, scaled = novelty(False), novelty(True)
+    assert raw[1] > 2 * raw[0]
+    assert scaled[0] > 5 * scaled[1]
 
 
 @pytest.mark.parametrize("bad", [0])

@@ -157,6 +157,11 @@ class TrainConfig:
     (exponent 20); success stayed 0 in both (benchmarks/README.md)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
+    entropy_scale: Literal["raw", "per-dimension"] = "raw"
+    """Distances of the state entropy (pre-training and --exploration-bonus): raw (PEBBLE) or
+    per-dimension, each state dimension divided by its spread over the stored states (beyond
+    the paper, rl/pretrain.py): the task's object, which random motion barely moves, then
+    counts as much as the hand."""
     eval_every: int = 5000
     """Env steps between evaluations (deterministic policy, ground-truth success)."""
     eval_episodes: int = 5

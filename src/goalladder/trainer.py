@@ -189,11 +189,12 @@ class Trainer:
         cfg = self.cfg
         batch = self.replay.sample(cfg.sac.batch_size)
         pretraining = self.step < cfg.seed_steps + cfg.pretrain_steps
+        per_dimension = cfg.entropy_scale == "per-dimension"
         if pretraining:
             # PEBBLE: explore by maximising state entropy before any reward is trusted.
             stored = self.replay.stored_obs()
             batch.reward = state_entropy_reward(
-                batch.next_obs, stored, cfg.pretrain_knn, self.entropy_stats
+                batch.next_obs, stored, cfg.pretrain_knn, self.entropy_stats, per_dimension
             )
         else:
             if not self.pretrain_done:
@@ -201,7 +202,11 @@ class Trainer:
                 self.pretrain_done = True
             if cfg.exploration_bonus > 0:
                 batch.reward = batch.reward + cfg.exploration_bonus * state_entropy_reward(
-                    batch.next_obs, self._entropy_reference(), cfg.pretrain_knn, self.entropy_stats
+                    batch.next_obs,
+                    self._entropy_reference(),
+                    cfg.pretrain_knn,
+                    self.entropy_stats,
+                    per_dimension,
                 )
         return self.agent.update(batch)
 

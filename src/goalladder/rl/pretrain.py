@@ -3,6 +3,12 @@
 The intrinsic reward of a transition is the distance from its next state to the k-th nearest
 stored state, divided by a running standard deviation so its scale stays put while the
 buffer grows. PEBBLE resets the critic when this phase ends.
+
+Beyond PEBBLE, the distance can be measured per dimension: each dimension of the state divided
+by its spread over the stored states. Raw distances are ruled by the dimensions that move the
+most (on Metaworld the hand, ~0.15 m); the task's object barely moves by chance (~1 mm), so
+moving it is hardly novel. Scaled, a millimetre of the object counts as much as the hand's
+usual sweep, and touching the object becomes what exploration looks for.
 """
 
 from __future__ import annotations
@@ -51,7 +57,23 @@ class RunningStd:
         return max(self.var, 1e-12) ** 0.5
 
 
-def state_entropy_reward(next_obs: Tensor, stored_obs: Tensor, k: int, stats: RunningStd) -> Tensor:
+# Spread below which a dimension's scale stops shrinking (in the state's units, metres on
+# Metaworld): a dimension that never moved adds nothing, and simulator jitter (~1e-5) stays
+# small beside a millimetre of real motion.
+DIMENSION_SPREAD_FLOOR = 1e-3
+
+
+def per_dimension_scale(stored_obs: Tensor) -> Tensor:
+    """Each dimension's standard deviation over the stored states, floored."""
+    return stored_obs.std(dim=0, unbiased=False).clamp_min(DIMENSION_SPREAD_FLOOR)
+
+
+def state_entropy_reward(
+    next_obs: Tensor, stored_obs: Tensor, k: int, stats: RunningStd, per_dimension: bool = False
+) -> Tensor:
+    if per_dimension:
+        scale = per_dimension_scale(stored_obs)
+        next_obs, stored_obs = next_obs / scale, stored_obs / scale
     distance = knn_distance(next_obs, stored_obs, k)
     stats.update(distance)
     return (distance / stats.std).unsqueeze(-1)
