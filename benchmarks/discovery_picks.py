@@ -25,21 +25,12 @@ import torch
 from goalladder.config import TrainConfig, from_jsonable
 from goalladder.envs import ENV_SPECS
 from goalladder.method.discovery_picks import DiscoveryPicks, pick_frames
+from goalladder.rl.replay import whole_episodes
 from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "discovery_picks.json"
 DRAWS = 20  # uniform draws per episode
 GAINS = {"moved": 0.01, "moved far": 0.25}  # shares of the task's progress scale
-
-
-def episodes_of(replay: dict[str, Any]) -> list[np.ndarray]:
-    """Rows of each fully stored episode, in its order (the ring never wrapped here)."""
-    n = int(replay["total_added"])
-    if n > int(replay["capacity"]):
-        sys.exit("the replay wrapped: episodes are no longer whole")
-    ids = np.asarray(replay["episode"][:n])
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    return [np.arange(a, b) for a, b in zip(starts, np.r_[starts[1:], n], strict=True)][2:-1]
 
 
 def run_figures(run_dir: Path, queries: int) -> dict[str, Any]:
@@ -53,7 +44,7 @@ def run_figures(run_dir: Path, queries: int) -> dict[str, Any]:
     scale = ENV_SPECS[cfg.env.name].progress_scale
     counts = {kind: 0 for kind in GAINS}
     hits = {(rule, kind): 0.0 for rule in get_args(DiscoveryPicks) for kind in GAINS}
-    for rows in episodes_of(replay):
+    for rows in whole_episodes(replay)[2:]:
         p = progress[rows]
         gain = p.max() - p[0]
         kinds = [kind for kind, share in GAINS.items() if gain > share * scale]

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from goalladder.rl.pretrain import RunningStd, knn_distance, state_entropy_reward
-from goalladder.rl.replay import ReplayBuffer
+from goalladder.rl.replay import ReplayBuffer, whole_episodes
 from goalladder.rl.sac import SAC, Batch, EnsembleLinear, SACConfig
 
 OBS, ACT, B = 5, 2, 32
@@ -167,6 +167,18 @@ def test_resumed_replay_with_a_larger_ring_keeps_its_frames_and_a_wrapped_one_re
     wrapped = filled(16, 20).state_dict()  # 20 added to a ring of 16: the order is the ring's
     with pytest.raises(ValueError, match="--replay-capacity 16"):
         ReplayBuffer(32, OBS, ACT, frame_shape=(4, 4, 3), frame_path=path).load_state_dict(wrapped)
+
+
+def test_whole_episodes_of_a_saved_replay_leave_out_the_running_one():
+    replay = ReplayBuffer(8, OBS, ACT)
+    for episode in (0, 0, 0, 1, 1, 2):
+        replay.add(np.zeros(OBS), np.zeros(ACT), 0.0, np.zeros(OBS), False, episode=episode)
+    episodes = whole_episodes(replay.state_dict())
+    assert [e.tolist() for e in episodes] == [[0, 1, 2], [3, 4]]
+    for episode in (2, 2, 3):  # 9 added to a ring of 8: the first episode is gone
+        replay.add(np.zeros(OBS), np.zeros(ACT), 0.0, np.zeros(OBS), False, episode=episode)
+    with pytest.raises(ValueError, match="wrapped"):
+        whole_episodes(replay.state_dict())
 
 
 def test_knn_distance_matches_bruteforce():

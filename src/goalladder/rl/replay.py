@@ -263,3 +263,15 @@ class ReplayBuffer:
         if self.frames is not None and state.get("frames") is not None:
             self.frames.load_state_dict(state["frames"])
         self._rebuild_mirror()
+
+
+def whole_episodes(replay: dict[str, Any]) -> list[np.ndarray]:
+    """Row indices of each episode a saved replay (``ReplayBuffer.state_dict()``) holds whole,
+    in order; the last is left out, as it may still be running. For analysis of finished runs
+    whose ring never wrapped (a wrapped ring no longer holds its first episodes)."""
+    n = int(replay["total_added"])
+    if n > int(replay["capacity"]):
+        raise ValueError("the replay wrapped: its episodes are no longer whole")
+    ids = np.asarray(replay["episode"][:n])
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return [np.arange(a, b) for a, b in zip(starts, np.r_[starts[1:], n], strict=True)][:-1]

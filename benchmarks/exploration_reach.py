@@ -1,0 +1,131 @@
+"""How far does exploration move the task's object, before and after the pre-training ends?
+
+GoalLadder can only rate a state the agent has produced: if no episode moves the object toward
+its goal, discovery has nothing to find. This reads runs' replays (checkpoint and config) and,
+for the pre-training (seed and state-entropy steps) and the steps after it, counts the whole
+episodes that moved the object toward its goal by more than 1% and more than 25% of the task's
+progress scale, and the largest such gain. Ground truth (progress) is read for analysis only.
+
+    python benchmarks/exploration_reach.py runs/bench/window-open/goalladder-perdim/seed0 ...
+
+With ``--pretrain TASK...`` it first produces the runs it reads: the pre-training phase alone
+(the oracle, whose pre-training is the method's: the state-entropy reward, no other), once per
+``--entropy-scale`` and seed, two at a time, under runs/exploration (finished ones are kept):
+
+    python benchmarks/exploration_reach.py --pretrain drawer-open window-open --seeds 0 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from goalladder.config import TrainConfig, from_jsonable
+from goalladder.envs import ENV_SPECS
+from goalladder.rl.replay import whole_episodes
+from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
+
+RESULTS = Path(__file__).resolve().parent / "results" / "exploration_reach.json"
+GAINS = {"moved": 0.01, "moved far": 0.25}  # shares of the task's progress scale
+SCALES = ("raw", "per-dimension")
+
+
+def run_figures(run_dir: Path) -> dict[str, Any]:
+    state = load_checkpoint(run_dir, quiet=True)
+    if state is None or not (run_dir / "config.json").exists():
+        sys.exit(f"{run_dir} holds no run (config.json and a checkpoint)")
+    cfg = from_jsonable(TrainConfig, json.loads((run_dir / "config.json").read_text()))
+    replay = state["replay"]
+    progress = np.asarray(replay["progress"], dtype=np.float64)
+    scale = ENV_SPECS[cfg.env.name].progress_scale
+    pretrain_end = cfg.seed_steps + cfg.pretrain_steps
+    row: dict[str, Any] = {
+        "run": str(run_dir),
+        "task": cfg.env.name,
+        "entropy scale": cfg.entropy_scale,
+        "step": int(state["step"]),
+        "pre-training steps": pretrain_end,
+    }
+    phases: dict[str, list[float]] = {"pre-training": [], "after": []}
+    for rows in whole_episodes(replay):
+        p = progress[rows]
+        phases["pre-training" if rows[-1] < pretrain_end else "after"].append(
+            float(p.max() - p[0]) / scale
+        )
+    for phase, gains in phases.items():
+        row[f"{phase}: episodes"] = len(gains)
+        for kind, share in GAINS.items():
+            row[f"{phase}: {kind}"] = sum(g > share for g in gains)
+        row[f"{phase}: best gain"] = max(gains, default=float("nan"))
+    return row
+
+
+def pretrain_runs(tasks: list[str], seeds: list[int], root: Path) -> list[Path]:
+    """Train the pre-training phase of each task, entropy scale and seed (kept if finished)."""
+    jobs: list[tuple[Path, list[str]]] = []
+    for task in tasks:
+        for entropy_scale in SCALES:
+            for seed in seeds:
+                run_dir = root / task / entropy_scale / f"seed{seed}"
+                argv = [
+                    sys.executable, "-m", "goalladder.cli", "train", "--env", task,
+                    "--method", "oracle", "--preset", "cpu", "--seed", str(seed),
+                    "--entropy-scale", entropy_scale, "--run-dir", str(run_dir),
+                    "--torch-threads", "1", "--no-progress-bar", "--no-eval-video",
+                ]  # fmt: skip
+                jobs.append((run_dir, argv))
+
+    def run(job: tuple[Path, list[str]]) -> Path:
+        run_dir, argv = job
+        steps = 1000 + 9000  # the cpu preset's seed and pre-training steps on Metaworld
+        argv += ["--steps", str(steps), "--eval-every", str(steps)]
+        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
+        return run_dir
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(run, jobs))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="*", type=Path)
+    parser.add_argument("--pretrain", nargs="+", default=[], metavar="TASK")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--root", type=Path, default=Path("runs/exploration"))
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    unknown = [t for t in args.pretrain if ENV_SPECS.get(t) is None or ENV_SPECS[t].suite == "gym"]
+    if unknown:
+        parser.error(f"not a Metaworld task: {', '.join(unknown)}")
+    runs = [*args.runs, *pretrain_runs(args.pretrain, args.seeds, args.root)]
+    if not runs:
+        parser.error("give run directories, or tasks to --pretrain")
+    rows = [run_figures(run_dir) for run_dir in runs]
+    lines = [
+        "| run | entropy scale | steps | pre-training: episodes, moved > 1% / > 25%, best gain "
+        "| after: episodes, moved > 1% / > 25%, best gain |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cells = [
+            f"{r[f'{p}: episodes']}, {r[f'{p}: moved']} / {r[f'{p}: moved far']}, "
+            f"{r[f'{p}: best gain']:.0%}"
+            for p in ("pre-training", "after")
+        ]
+        lines.append(
+            f"| `{r['run']}` | {r['entropy scale']} | {r['step']:,} | " + " | ".join(cells) + " |"
+        )
+    print("\n".join(lines))
+    write_json_atomic(args.out, {"commit": git_commit(), "command": sys.argv, "rows": rows})
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
