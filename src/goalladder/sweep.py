@@ -52,7 +52,7 @@ from tqdm import tqdm
 from goalladder.config import usable_cores
 from goalladder.errors import ConfigError
 from goalladder.runs import has_checkpoint, last_checkpoint_step
-from goalladder.stopping import SIGNALS as STOP_SIGNALS
+from goalladder.stopping import SweepStop
 
 Status = Literal["done", "partial", "new"]
 
@@ -230,59 +230,6 @@ def _die_with_parent() -> None:
 
 
 STOPPED = "stopped"  # how the outcome of a run the sweep's stop cut short begins
-
-
-class SweepStop:
-    """SIGTERM / SIGINT to a local sweep: no new run starts, and each running child is sent
-    the signal, so it stops as a run stops (at the end of its episode; at a second signal,
-    at once) while the sweep waits for it. Without this the sweep would die at once and take
-    its children with it, losing their steps since the last checkpoint. A Ctrl-C reaches the
-    children from the terminal too; the trainer counts the two copies as one request."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._children: set[subprocess.Popen[bytes]] = set()
-        # Taken by the workers and by the handler, which runs in the main thread: the main
-        # thread never holds it otherwise, so the handler cannot wait on itself.
-        self._lock = threading.Lock()
-        self._previous: dict[int, Any] = {}
-
-    def install(self) -> None:
-        if threading.current_thread() is threading.main_thread():  # signals need it
-            self._previous = {s: signal.signal(s, self._handle) for s in STOP_SIGNALS}
-
-    def restore(self) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        self._previous = {}
-
-    def _handle(self, signum: int, frame: object) -> None:
-        if not self.requested:
-            self.requested = True
-            print(
-                "goalladder sweep: stopping: each running run stops at the end of its episode "
-                "(checkpointed) and no new run starts; signal again to stop the runs now",
-                file=sys.stderr,
-                flush=True,
-            )
-        with self._lock:
-            children = list(self._children)
-        for child in children:
-            with contextlib.suppress(ProcessLookupError):
-                child.send_signal(signum)
-
-    def start(self, command: list[str], **popen: Any) -> subprocess.Popen[bytes] | None:
-        """The child, started and watched; None once a stop is requested."""
-        with self._lock:
-            if self.requested:
-                return None
-            child = subprocess.Popen(command, **popen)
-            self._children.add(child)
-            return child
-
-    def done(self, child: subprocess.Popen[bytes]) -> None:
-        with self._lock:
-            self._children.discard(child)
 
 
 def run_one(run: RunSpec, torch_threads: int, stop: SweepStop | None = None) -> str | None:
