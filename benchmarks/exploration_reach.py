@@ -10,7 +10,7 @@ progress scale, and the largest such gain. Ground truth (progress) is read for a
 
 With ``--pretrain TASK...`` it first produces the runs it reads: the pre-training phase alone
 (the oracle, whose pre-training is the method's: the state-entropy reward, no other), once per
-``--entropy-scale`` and seed, two at a time, under runs/exploration (finished ones are kept):
+``--entropy-scale`` and seed, ``--workers`` at a time, under runs/exploration (finished ones are kept):
 
     python benchmarks/exploration_reach.py --pretrain drawer-open window-open --seeds 0 1
 """
@@ -67,7 +67,7 @@ def run_figures(run_dir: Path) -> dict[str, Any]:
     return row
 
 
-def pretrain_runs(tasks: list[str], seeds: list[int], root: Path) -> list[Path]:
+def pretrain_runs(tasks: list[str], seeds: list[int], root: Path, workers: int) -> list[Path]:
     """Train the pre-training phase of each task, entropy scale and seed (kept if finished)."""
     jobs: list[tuple[Path, list[str]]] = []
     for task in tasks:
@@ -85,11 +85,11 @@ def pretrain_runs(tasks: list[str], seeds: list[int], root: Path) -> list[Path]:
     def run(job: tuple[Path, list[str]]) -> Path:
         run_dir, argv = job
         steps = 1000 + 9000  # the cpu preset's seed and pre-training steps on Metaworld
-        argv += ["--steps", str(steps), "--eval-every", str(steps)]
+        argv += ["--steps", str(steps), "--eval-every", str(steps), "--eval-episodes", "1"]
         subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
         return run_dir
 
-    with ThreadPoolExecutor(max_workers=2) as pool:
+    with ThreadPoolExecutor(max_workers=workers) as pool:
         return list(pool.map(run, jobs))
 
 
@@ -99,12 +99,13 @@ def main() -> None:
     parser.add_argument("--pretrain", nargs="+", default=[], metavar="TASK")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--root", type=Path, default=Path("runs/exploration"))
+    parser.add_argument("--workers", type=int, default=2, help="runs side by side")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     unknown = [t for t in args.pretrain if ENV_SPECS.get(t) is None or ENV_SPECS[t].suite == "gym"]
     if unknown:
         parser.error(f"not a Metaworld task: {', '.join(unknown)}")
-    runs = [*args.runs, *pretrain_runs(args.pretrain, args.seeds, args.root)]
+    runs = [*args.runs, *pretrain_runs(args.pretrain, args.seeds, args.root, args.workers)]
     if not runs:
         parser.error("give run directories, or tasks to --pretrain")
     rows = [run_figures(run_dir) for run_dir in runs]
