@@ -10,7 +10,8 @@ progress scale, and the largest such gain. Ground truth (progress) is read for a
 
 With ``--pretrain TASK...`` it first produces the runs it reads: the pre-training phase alone
 (the oracle, whose pre-training is the method's: the state-entropy reward, no other), once per
-``--entropy-scale`` and seed, ``--workers`` at a time, under runs/exploration (finished ones are kept):
+``--entropy-scale`` and seed, ``--workers`` at a time, under runs/exploration (finished ones
+are kept):
 
     python benchmarks/exploration_reach.py --pretrain drawer-open window-open --seeds 0 1
 """
