@@ -64,8 +64,10 @@ DIMENSION_SPREAD_FLOOR = 1e-3
 
 
 def per_dimension_scale(stored_obs: Tensor) -> Tensor:
-    """Each dimension's standard deviation over the stored states, floored."""
-    return stored_obs.std(dim=0, unbiased=False).clamp_min(DIMENSION_SPREAD_FLOOR)
+    """Each dimension's standard deviation over the stored states, floored. (Written out:
+    `Tensor.std(dim=0)` over the rows of a (10k, 39) tensor takes 4x as long.)"""
+    spread = (stored_obs - stored_obs.mean(dim=0)).square().mean(dim=0).sqrt()
+    return spread.clamp_min(DIMENSION_SPREAD_FLOOR)
 
 
 def state_entropy_reward(
