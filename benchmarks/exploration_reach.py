@@ -2,8 +2,8 @@
 
 GoalLadder can only rate a state the agent has produced: if no episode moves the object toward
 its goal, discovery has nothing to find. This reads runs' replays (checkpoint and config) and,
-for the pre-training (seed and state-entropy steps) and the steps after it, counts the whole
-episodes that moved the object toward its goal by more than 1% and more than 25% of the task's
+for the random seed steps, the state-entropy pre-training and the steps after it, counts the
+whole episodes that moved the object toward its goal by more than 1% and more than 25% of the task's
 progress scale, and the largest such gain. Ground truth (progress) is read for analysis only.
 
     python benchmarks/exploration_reach.py runs/bench/window-open/goalladder-perdim/seed0 ...
@@ -36,6 +36,7 @@ from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
 RESULTS = Path(__file__).resolve().parent / "results" / "exploration_reach.json"
 GAINS = {"moved": 0.01, "moved far": 0.25}  # shares of the task's progress scale
 SCALES = ("raw", "per-dimension")
+PHASES = ("random", "pre-training", "after")  # an episode's phase: the one it ends in
 
 
 def run_figures(run_dir: Path) -> dict[str, Any]:
@@ -54,12 +55,11 @@ def run_figures(run_dir: Path) -> dict[str, Any]:
         "step": int(state["step"]),
         "pre-training steps": pretrain_end,
     }
-    phases: dict[str, list[float]] = {"pre-training": [], "after": []}
+    phases: dict[str, list[float]] = {name: [] for name in PHASES}
     for rows in whole_episodes(replay):
         p = progress[rows]
-        phases["pre-training" if rows[-1] < pretrain_end else "after"].append(
-            float(p.max() - p[0]) / scale
-        )
+        ends = 0 if rows[-1] < cfg.seed_steps else 1 if rows[-1] < pretrain_end else 2
+        phases[PHASES[ends]].append(float(p.max() - p[0]) / scale)
     for phase, gains in phases.items():
         row[f"{phase}: episodes"] = len(gains)
         for kind, share in GAINS.items():
@@ -111,15 +111,16 @@ def main() -> None:
         parser.error("give run directories, or tasks to --pretrain")
     rows = [run_figures(run_dir) for run_dir in runs]
     lines = [
-        "| run | entropy scale | steps | pre-training: episodes, moved > 1% / > 25%, best gain "
-        "| after: episodes, moved > 1% / > 25%, best gain |",
-        "|---|---|---|---|---|",
+        "| run | entropy scale | steps | "
+        + " | ".join(f"{p}: episodes, moved > 1% / > 25%, best gain" for p in PHASES)
+        + " |",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
         cells = [
             f"{r[f'{p}: episodes']}, {r[f'{p}: moved']} / {r[f'{p}: moved far']}, "
             f"{r[f'{p}: best gain']:.0%}"
-            for p in ("pre-training", "after")
+            for p in PHASES
         ]
         lines.append(
             f"| `{r['run']}` | {r['entropy scale']} | {r['step']:,} | " + " | ".join(cells) + " |"
