@@ -161,7 +161,9 @@ class TrainConfig:
     """Distances of the state entropy (pre-training and --exploration-bonus): raw (PEBBLE) or
     per-dimension, each state dimension divided by its spread over the stored states (beyond
     the paper, rl/pretrain.py): the task's object, which random motion barely moves, then
-    counts as much as the hand."""
+    counts as much as the hand. Measured by benchmarks/exploration_reach.py (2-3 seeds): the
+    pre-training moved the drawer and the button more often, the window and the puck less
+    often; a drawer-open run (seed 0, 50k) reached a half-open drawer but no success."""
     eval_every: int = 5000
     """Env steps between evaluations (deterministic policy, ground-truth success)."""
     eval_episodes: int = 5
