@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from goalladder.config import TrainConfig, from_jsonable
+from goalladder.config import TrainConfig, from_jsonable, preset_config
 from goalladder.envs import ENV_SPECS
 from goalladder.rl.replay import whole_episodes
 from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
@@ -72,6 +72,8 @@ def pretrain_runs(tasks: list[str], seeds: list[int], root: Path, workers: int) 
     """Train the pre-training phase of each task, entropy scale and seed (kept if finished)."""
     jobs: list[tuple[Path, list[str]]] = []
     for task in tasks:
+        preset = preset_config(task, "oracle", "cpu")
+        steps = str(preset.seed_steps + preset.pretrain_steps)  # the pre-training, no more
         for entropy_scale in SCALES:
             for seed in seeds:
                 run_dir = root / task / entropy_scale / f"seed{seed}"
@@ -80,13 +82,12 @@ def pretrain_runs(tasks: list[str], seeds: list[int], root: Path, workers: int) 
                     "--method", "oracle", "--preset", "cpu", "--seed", str(seed),
                     "--entropy-scale", entropy_scale, "--run-dir", str(run_dir),
                     "--torch-threads", "1", "--no-progress-bar", "--no-eval-video",
+                    "--steps", steps, "--eval-every", steps, "--eval-episodes", "1",
                 ]  # fmt: skip
                 jobs.append((run_dir, argv))
 
     def run(job: tuple[Path, list[str]]) -> Path:
         run_dir, argv = job
-        steps = 1000 + 9000  # the cpu preset's seed and pre-training steps on Metaworld
-        argv += ["--steps", str(steps), "--eval-every", str(steps), "--eval-episodes", "1"]
         subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
         return run_dir
 

@@ -189,26 +189,23 @@ class Trainer:
         cfg = self.cfg
         batch = self.replay.sample(cfg.sac.batch_size)
         pretraining = self.step < cfg.seed_steps + cfg.pretrain_steps
-        per_dimension = cfg.entropy_scale == "per-dimension"
         if pretraining:
             # PEBBLE: explore by maximising state entropy before any reward is trusted.
-            stored = self.replay.stored_obs()
-            batch.reward = state_entropy_reward(
-                batch.next_obs, stored, cfg.pretrain_knn, self.entropy_stats, per_dimension
-            )
+            batch.reward = self._novelty(batch.next_obs, self.replay.stored_obs())
         else:
             if not self.pretrain_done:
                 self.agent.reset_critic()
                 self.pretrain_done = True
             if cfg.exploration_bonus > 0:
-                batch.reward = batch.reward + cfg.exploration_bonus * state_entropy_reward(
-                    batch.next_obs,
-                    self._entropy_reference(),
-                    cfg.pretrain_knn,
-                    self.entropy_stats,
-                    per_dimension,
-                )
+                novelty = self._novelty(batch.next_obs, self._entropy_reference())
+                batch.reward = batch.reward + cfg.exploration_bonus * novelty
         return self.agent.update(batch)
+
+    def _novelty(self, next_obs: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        per_dimension = self.cfg.entropy_scale == "per-dimension"
+        return state_entropy_reward(
+            next_obs, reference, self.cfg.pretrain_knn, self.entropy_stats, per_dimension
+        )
 
     def _entropy_reference(self) -> torch.Tensor:
         """The stored states the exploration bonus measures novelty against: all of them, or
