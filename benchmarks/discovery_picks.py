@@ -14,7 +14,6 @@ Uniform is the mean over 20 draws. Ground truth (progress) is read here for anal
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any, get_args
@@ -22,11 +21,12 @@ from typing import Any, get_args
 import numpy as np
 import torch
 
-from goalladder.config import TrainConfig, from_jsonable
+from goalladder.api import load_run
 from goalladder.envs import ENV_SPECS
+from goalladder.errors import ConfigError
 from goalladder.method.discovery_picks import DiscoveryPicks, pick_frames
 from goalladder.rl.replay import whole_episodes
-from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
+from goalladder.runs import git_commit, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "discovery_picks.json"
 DRAWS = 20  # uniform draws per episode
@@ -34,10 +34,10 @@ GAINS = {"moved": 0.01, "moved far": 0.25}  # shares of the task's progress scal
 
 
 def run_figures(run_dir: Path, queries: int) -> dict[str, Any]:
-    state = load_checkpoint(run_dir, quiet=True)
-    if state is None or not (run_dir / "config.json").exists():
-        sys.exit(f"{run_dir} holds no run (config.json and a checkpoint)")
-    cfg = from_jsonable(TrainConfig, json.loads((run_dir / "config.json").read_text()))
+    try:
+        cfg, state = load_run(run_dir)
+    except ConfigError as error:
+        sys.exit(str(error))
     replay, side = state["replay"], cfg.env.frame_size
     frames = np.memmap(run_dir / "frames.u8", dtype=np.uint8, mode="r").reshape(-1, side, side, 3)
     progress = np.asarray(replay["progress"], dtype=np.float64)

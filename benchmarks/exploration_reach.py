@@ -19,7 +19,6 @@ are kept):
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -28,10 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from goalladder.config import TrainConfig, from_jsonable, preset_config
+from goalladder.api import load_run
+from goalladder.config import preset_config
 from goalladder.envs import ENV_SPECS
+from goalladder.errors import ConfigError
 from goalladder.rl.replay import whole_episodes
-from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
+from goalladder.runs import git_commit, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "exploration_reach.json"
 GAINS = {"moved": 0.01, "moved far": 0.25}  # shares of the task's progress scale
@@ -40,10 +41,10 @@ PHASES = ("random", "pre-training", "after")  # an episode's phase: the one it e
 
 
 def run_figures(run_dir: Path) -> dict[str, Any]:
-    state = load_checkpoint(run_dir, quiet=True)
-    if state is None or not (run_dir / "config.json").exists():
-        sys.exit(f"{run_dir} holds no run (config.json and a checkpoint)")
-    cfg = from_jsonable(TrainConfig, json.loads((run_dir / "config.json").read_text()))
+    try:
+        cfg, state = load_run(run_dir)
+    except ConfigError as error:
+        sys.exit(str(error))
     replay = state["replay"]
     progress = np.asarray(replay["progress"], dtype=np.float64)
     scale = ENV_SPECS[cfg.env.name].progress_scale

@@ -35,14 +35,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from goalladder.config import TrainConfig, from_jsonable
+from goalladder.api import load_run
+from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS
+from goalladder.errors import ConfigError
 from goalladder.evaluation import render_frame
 from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric
 from goalladder.report.plots import pyplot, run_curve
 from goalladder.runner import build_agent, build_reward_source, make_env_of
-from goalladder.runs import git_commit, load_checkpoint, write_json_atomic
+from goalladder.runs import git_commit, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "reward_in_runs"
 
@@ -175,10 +177,10 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = []
     for run_dir in args.runs:
-        state = load_checkpoint(run_dir, quiet=True)
-        if state is None or not (run_dir / "config.json").exists():
-            sys.exit(f"{run_dir} holds no run (config.json and a checkpoint)")
-        cfg = from_jsonable(TrainConfig, json.loads((run_dir / "config.json").read_text()))
+        try:
+            cfg, state = load_run(run_dir)
+        except ConfigError as error:
+            sys.exit(str(error))
         row: dict[str, Any] = {"run": str(run_dir), "task": cfg.env.name, "method": cfg.method}
         row |= {"step": int(state["step"]), **replay_figures(state["replay"])}
         row |= policy_figures(run_dir, cfg, state, args.episodes)

@@ -18,6 +18,9 @@ def test_train_then_load_policy_acts_like_the_trained_agent(tmp_path):
     assert result.run_dir == tmp_path / "run" and result.summary["steps"] == 300
     assert result.final_success is not None
 
+    loaded, state = goalladder.load_run(result.run_dir)
+    assert loaded == cfg and state["step"] == 300
+
     policy = goalladder.load_policy(result.run_dir)
     env = make_env("cartpole", seed=0, frame_size=32)
     obs, _ = env.reset(seed=0)
@@ -41,3 +44,12 @@ def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
     (tmp_path / "policy.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ConfigError, match="cannot load"):
         goalladder.load_policy(tmp_path)
+
+
+def test_load_run_refuses_what_is_not_a_run(tmp_path):
+    with pytest.raises(ConfigError, match="holds no run"):
+        goalladder.load_run(tmp_path)
+    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="checkpoint"):
+        goalladder.load_run(tmp_path)

@@ -15,7 +15,7 @@ choose_gl_backend()
 
 __version__ = "0.1.0"
 
-from goalladder.api import RunResult, load_policy, train  # noqa: E402
+from goalladder.api import RunResult, load_policy, load_run, train  # noqa: E402
 from goalladder.methods import default_config  # noqa: E402
 
-__all__ = ["RunResult", "default_config", "load_policy", "train"]
+__all__ = ["RunResult", "default_config", "load_policy", "load_run", "train"]

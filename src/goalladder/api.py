@@ -8,6 +8,9 @@
     policy = goalladder.load_policy(result.run_dir)
     action = policy(observation)            # deterministic: the actor's mean action
 
+`load_run(run_dir)` gives a run's config and latest checkpoint (replay, agent, goal buffer)
+for analysis; the benchmarks read finished runs through it.
+
 `load_policy` reads only ``policy.pt`` (the actor's weights, written beside every
 checkpoint) with ``torch.load(weights_only=True)``: no replay, no reward source, no code
 from the file is run.
@@ -26,7 +29,7 @@ import torch
 from goalladder.config import TrainConfig, from_jsonable
 from goalladder.errors import ConfigError
 from goalladder.rl.sac import Actor
-from goalladder.runs import POLICY
+from goalladder.runs import POLICY, CheckpointError, load_checkpoint
 
 
 @dataclass
@@ -65,6 +68,20 @@ class Policy:
         mean, _ = self.actor(x.unsqueeze(0) if x.dim() == 1 else x)
         action = torch.tanh(mean).cpu().numpy()
         return action[0] if x.dim() == 1 else action
+
+
+def load_run(run_dir: Path | str) -> tuple[TrainConfig, dict[str, Any]]:
+    """A run's resolved config and the checkpoint a rerun would resume from. What is not a
+    run (no config.json or checkpoint, or a damaged one) raises ConfigError with one line."""
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    try:
+        state = load_checkpoint(run_dir, quiet=True)
+    except CheckpointError as error:
+        raise ConfigError(str(error)) from None
+    if state is None or not config_path.exists():
+        raise ConfigError(f"{run_dir} holds no run (config.json and a checkpoint)")
+    return from_jsonable(TrainConfig, json.loads(config_path.read_text())), state
 
 
 def load_policy(run_dir: Path | str, device: str = "cpu") -> Policy:
