@@ -229,13 +229,18 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-STOPPED = "stopped"  # how the outcome of a run the sweep's stop cut short begins
+@dataclass(frozen=True)
+class RunOutcome:
+    """How one run of a sweep ended: ``done``, ``stopped`` (the sweep's stop cut it short or
+    kept it from starting: a rerun resumes it) or ``failed``, with a one-line message."""
+
+    status: Literal["done", "stopped", "failed"]
+    message: str = ""
 
 
-def run_one(run: RunSpec, torch_threads: int, stop: SweepStop | None = None) -> str | None:
-    """Train one run in a child process; its output goes to RUN_DIR/sweep.log. Returns None
-    on success, an outcome beginning with ``STOPPED`` if ``stop`` cut it short or kept it
-    from starting, else the error's last line."""
+def run_one(run: RunSpec, torch_threads: int, stop: SweepStop | None = None) -> RunOutcome:
+    """Train one run in a child process; its output goes to RUN_DIR/sweep.log. A failure's
+    message is the last line the run wrote."""
     run.run_dir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(torch_threads)}
     stop = stop if stop is not None else SweepStop()  # a Ray task: Ray stops its workers
@@ -248,19 +253,19 @@ def run_one(run: RunSpec, torch_threads: int, stop: SweepStop | None = None) -> 
             preexec_fn=_die_with_parent if sys.platform == "linux" else None,
         )
         if child is None:
-            return f"{STOPPED} before it started"
+            return RunOutcome("stopped", "stopped before it started")
         try:
             returncode = child.wait()
         finally:
             stop.done(child)
     if returncode == 0:
         if run_status(run) == "done":
-            return None
+            return RunOutcome("done")
         kept = last_checkpoint_step(run.run_dir) or 0
-        return f"{STOPPED} at step {kept:,} of {requested_steps(run):,}"
+        return RunOutcome("stopped", f"stopped at step {kept:,} of {requested_steps(run):,}")
     lines = (run.run_dir / "sweep.log").read_text(errors="replace").strip().splitlines()
     last = lines[-1] if lines else ""
-    return f"exit {returncode}: {last}"
+    return RunOutcome("failed", f"exit {returncode}: {last}")
 
 
 @dataclass
@@ -284,10 +289,10 @@ class Progress:
             self.running += 1
             self._show()
 
-    def finish(self, error: str | None) -> None:
+    def finish(self, outcome: RunOutcome) -> None:
         with self._lock:
             self.running -= 1
-            self.failed += error is not None and not error.startswith(STOPPED)
+            self.failed += outcome.status == "failed"
             self.bar.update()
             self._show()
 
@@ -298,11 +303,11 @@ class Progress:
         self.bar.close()
 
 
-def sweep_local(runs: list[RunSpec], workers: int, progress: Progress) -> dict[str, str | None]:
+def sweep_local(runs: list[RunSpec], workers: int, progress: Progress) -> dict[str, RunOutcome]:
     """A pool of ``workers`` child processes; each gets cores // workers torch threads, so
     the workers never oversubscribe the machine."""
     threads = max(1, usable_cores() // workers)
-    outcomes: dict[str, str | None] = {}
+    outcomes: dict[str, RunOutcome] = {}
     stop = SweepStop()
 
     def work(run: RunSpec) -> None:
@@ -310,7 +315,7 @@ def sweep_local(runs: list[RunSpec], workers: int, progress: Progress) -> dict[s
         try:
             outcomes[run.label] = run_one(run, threads, stop)
         except Exception as error:  # a run's failure never stops the others
-            outcomes[run.label] = f"{type(error).__name__}: {error}"
+            outcomes[run.label] = RunOutcome("failed", f"{type(error).__name__}: {error}")
         progress.finish(outcomes[run.label])
 
     stop.install()
@@ -328,7 +333,7 @@ def sweep_ray(
     cpus_per_run: float,
     gpus_per_run: float,
     progress: Progress,
-) -> dict[str, str | None]:
+) -> dict[str, RunOutcome]:
     """One Ray task per run, with its CPU/GPU resources, so a cluster runs the grid. The
     run directories must be on storage every node sees (the runs root)."""
     try:
@@ -344,7 +349,7 @@ def sweep_ray(
     for run in runs:
         pending[remote.remote(run, threads)] = run
         progress.start()
-    outcomes: dict[str, str | None] = {}
+    outcomes: dict[str, RunOutcome] = {}
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
@@ -352,7 +357,8 @@ def sweep_ray(
             try:
                 outcomes[run.label] = ray.get(ready[0])
             except Exception as error:
-                outcomes[run.label] = f"{type(error).__name__}: {str(error).splitlines()[0]}"
+                message = f"{type(error).__name__}: {str(error).splitlines()[0]}"
+                outcomes[run.label] = RunOutcome("failed", message)
             progress.finish(outcomes[run.label])
     finally:
         if started_here:
@@ -390,14 +396,14 @@ def run_sweep(
     finally:
         bar.close()
     for run in todo:
-        error = outcomes.get(run.label, "not run")
-        if error is None:
+        outcome = outcomes.get(run.label, RunOutcome("failed", "not run"))
+        if outcome.status == "done":
             result.done.append(run)
-        elif error.startswith(STOPPED):
+        elif outcome.status == "stopped":
             result.stopped.append(run)
-            echo(f"  {error}: {run.label}")
+            echo(f"  {outcome.message}: {run.label}")
         else:
-            result.failed[run.label] = error
+            result.failed[run.label] = outcome.message
     stopped = f", {len(result.stopped)} stopped (rerun to resume)" if result.stopped else ""
     echo(
         f"sweep {experiment.name}: {len(result.done)} finished, {len(result.skipped)} skipped, "

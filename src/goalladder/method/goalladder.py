@@ -224,7 +224,7 @@ class GoalLadderReward:
     def _recent_observations(self, replay: ReplayBuffer) -> list[Observation]:
         assert self.latest_episode is not None and replay.frames is not None
         episode, count = self.latest_episode, self.cfg.queries_per_feedback
-        if self.cfg.discovery_picks == "uniform":  # the paper's draw, as it always was
+        if self.cfg.discovery_picks == "uniform":  # pick_frames's draw, without reading frames
             picks = self.rng.choice(episode, size=count)
         else:  # the episode's rows are in its order, wrapped ring included
             frames = replay.frames[episode]
