@@ -2,6 +2,7 @@
 
     python benchmarks/ranking.py [--seeds 20] [--queries 2500] [--out benchmarks/results]
     python benchmarks/ranking.py --feedback-every 500    # the paper's Metaworld rate
+    python benchmarks/ranking.py --scenario plateau-peak --feedback-every 500 --queries 1000
 
 No RL and no images: a simulated agent improves over time (a "ladder"), each of its episodes
 climbing to a reach that drifts upward with noise. The paper's schedule runs on top of it:
@@ -9,6 +10,11 @@ every K steps, M observations of the latest episode are compared with the top go
 (discovery), then M candidate pairs are compared (ranking); every L steps the buffer is pruned
 to its capacity and its top goal becomes the RL target. The simulated teacher answers from the
 ground-truth progress, flipping answers at a given mistake rate (and one VLM-like column).
+
+``--scenario plateau-peak`` is what a Metaworld run's exploration produces instead: episodes
+stay on a plateau (reach 0.2 +- 0.05) but one, at 15% of training, reaches 0.6 (read from a
+drawer-open run: a half-open drawer once at 7.5k of 50k steps, a shut one otherwise). The
+question is whether that frame, once admitted, becomes the target.
 
 Score: progress of the target (the top goal at each L boundary) divided by the best progress
 the agent has reached so far, in [0, 1]. Methods:
@@ -89,6 +95,22 @@ def make_ladder(seed: int, sessions: int, schedule: Schedule) -> Ladder:
     )
 
 
+def make_plateau_peak(seed: int, sessions: int, schedule: Schedule) -> Ladder:
+    rng = np.random.default_rng([seed, 54321])
+    reach = np.clip(0.2 + 0.05 * rng.standard_normal(sessions + 1), 0.01, 1.0)
+    peak = 1 + int(0.15 * sessions)
+    reach[peak] = 0.6
+    count = 2 * schedule.queries_per_feedback
+    offers = reach[1:, None] * np.minimum(1.0, 1.5 * rng.uniform(0.0, 1.0, (sessions, count)))
+    # the peak episode's frames: discovery sees the peak itself among them, as in the run
+    offers[peak - 1, 0] = reach[peak]
+    initial = reach[0] * np.minimum(1.0, 1.5 * rng.uniform(0.0, 1.0, schedule.initial_goals))
+    return Ladder(initial=initial, offers=offers, best_reached=np.maximum.accumulate(reach)[1:])
+
+
+SCENARIOS = {"ladder": make_ladder, "plateau-peak": make_plateau_peak}
+
+
 def run_method(
     method: str, teacher_config: TeacherConfig, ladder: Ladder, schedule: Schedule, seed: int
 ) -> tuple[np.ndarray, int]:
@@ -165,13 +187,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--feedback-every", type=int, default=2000, help="K: 2000 (paper, Gym), 500 (Metaworld)"
     )
+    parser.add_argument("--scenario", choices=SCENARIOS, default="ladder")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args(argv)
     schedule = Schedule(feedback_every=args.feedback_every)
     sessions = max(1, args.queries // (2 * schedule.queries_per_feedback))
     started = time.perf_counter()
 
-    ladders = [make_ladder(seed, sessions, schedule) for seed in range(args.seeds)]
+    ladders = [SCENARIOS[args.scenario](seed, sessions, schedule) for seed in range(args.seeds)]
     results: dict[str, dict[str, dict]] = {}
     for teacher_name, teacher_config in TEACHERS.items():
         results[teacher_name] = {}
@@ -194,7 +217,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     print(
         f"target progress / best reached after {sessions * schedule.feedback_every:,} steps "
-        f"({args.seeds} seeds, {elapsed:.0f} s); final (second-half mean)"
+        f"({args.scenario}, {args.seeds} seeds, {elapsed:.0f} s); final (second-half mean)"
     )
     print(f"{'method':<20} {'queries':>7} " + " ".join(f"{t:>20}" for t in TEACHERS))
     for method in METHODS:
@@ -208,9 +231,11 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{method:<20} {queries:>7} " + " ".join(f"{c:>20}" for c in cells))
 
     args.out.mkdir(parents=True, exist_ok=True)
-    save_plot(results, steps, args.out / "ranking.png")
+    name = "ranking" if args.scenario == "ladder" else f"ranking_{args.scenario}"
+    save_plot(results, steps, args.out / f"{name}.png")
     report = {
         "commit": git_commit(),
+        "scenario": args.scenario,
         "schedule": asdict(schedule),
         "seeds": args.seeds,
         "sessions": sessions,
@@ -222,8 +247,8 @@ def main(argv: list[str] | None = None) -> dict:
         "elapsed_s": elapsed,
         "results": results,
     }
-    (args.out / "ranking.json").write_text(json.dumps(report, indent=1))
-    print(f"wrote {args.out / 'ranking.png'} and {args.out / 'ranking.json'}")
+    (args.out / f"{name}.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {args.out / name}.png and .json")
     return report
 
 
