@@ -24,6 +24,7 @@ import numpy as np
 
 from goalladder.api import load_run
 from goalladder.errors import ConfigError
+from goalladder.method.goal_buffer import GoalBuffer
 
 
 @dataclass(frozen=True)
@@ -58,9 +59,9 @@ def games_from_history(steps: np.ndarray, uids: np.ndarray, ratings: np.ndarray)
 
 def table(goals: dict) -> list[str]:
     games = games_from_history(goals["history_step"], goals["history_uid"], goals["history_rating"])
-    rated = zip(goals["uids"].tolist(), goals["ratings"].tolist(), strict=True)
-    by_rating = sorted(rated, key=lambda t: (-t[1], t[0]))  # the buffer's order: ties by uid
-    rank = {uid: i + 1 for i, (uid, _) in enumerate(by_rating)}
+    buffer = GoalBuffer()
+    buffer.load_state_dict(goals)
+    rank = {candidate.uid: i + 1 for i, candidate in enumerate(buffer.ranked())}
     lines = [
         "| uid | progress | rating | rank | found at | games | won | games / won vs those above |",
         "|---|---|---|---|---|---|---|---|",

@@ -37,19 +37,17 @@ def test_train_then_load_policy_acts_like_the_trained_agent(tmp_path):
     assert np.allclose(action, expected, atol=1e-6)
 
 
-def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
-    with pytest.raises(ConfigError, match="holds no policy"):
-        goalladder.load_policy(tmp_path)
+@pytest.mark.parametrize(
+    ("load", "saved", "missing", "damaged"),
+    [
+        (goalladder.load_policy, "policy.pt", "holds no policy", "cannot load"),
+        (goalladder.load_run, "checkpoint.pt", "holds no run", "checkpoint"),
+    ],
+)
+def test_loaders_refuse_what_is_not_a_run(tmp_path, load, saved, missing, damaged):
+    with pytest.raises(ConfigError, match=missing):
+        load(tmp_path)
     (tmp_path / "config.json").write_text("{}")
-    (tmp_path / "policy.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="cannot load"):
-        goalladder.load_policy(tmp_path)
-
-
-def test_load_run_refuses_what_is_not_a_run(tmp_path):
-    with pytest.raises(ConfigError, match="holds no run"):
-        goalladder.load_run(tmp_path)
-    (tmp_path / "config.json").write_text("{}")
-    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="checkpoint"):
-        goalladder.load_run(tmp_path)
+    (tmp_path / saved).write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match=damaged):
+        load(tmp_path)
