@@ -21,6 +21,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from goalladder.experiment import Experiment
 from goalladder.methods import METHODS
 from goalladder.report.plots import (
     RunCurve,
@@ -30,7 +31,7 @@ from goalladder.report.plots import (
     read_metrics,
     run_curve,
 )
-from goalladder.sweep import Experiment, run_sweep
+from goalladder.sweep import run_sweep
 
 
 def first_step_reaching(rows: list[dict], key: str, threshold: float) -> int | None:

@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from goalladder.experiment import load_experiment, run_status
 from goalladder.runs import git_commit
-from goalladder.sweep import load_experiment, run_status
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "goalladder.cli"]

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from goalladder.errors import ConfigError
-from goalladder.sweep import as_flags, load_experiment, run_status, run_sweep
+from goalladder.experiment import as_flags, load_experiment, run_status
+from goalladder.sweep import run_sweep
 
 CLI = [sys.executable, "-m", "goalladder.cli"]
 

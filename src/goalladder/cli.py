@@ -303,7 +303,8 @@ class SweepArgs:
 
 
 def cmd_sweep(argv: list[str]) -> int:
-    from goalladder.sweep import load_experiment, run_status, run_sweep
+    from goalladder.experiment import load_experiment, run_status
+    from goalladder.sweep import run_sweep
 
     args = parse_dataclass(SweepArgs, SweepArgs(experiment=Path(".")), argv, "goalladder sweep")
     if args.workers < 1:
