@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -9,6 +11,7 @@ import torch
 import goalladder
 from goalladder.envs import make_env
 from goalladder.errors import ConfigError
+from goalladder.runs import to_jsonable
 
 
 def test_train_then_load_policy_acts_like_the_trained_agent(tmp_path):
@@ -47,7 +50,13 @@ def test_train_then_load_policy_acts_like_the_trained_agent(tmp_path):
 def test_loaders_refuse_what_is_not_a_run(tmp_path, load, saved, missing, damaged):
     with pytest.raises(ConfigError, match=missing):
         load(tmp_path)
-    (tmp_path / "config.json").write_text("{}")
     (tmp_path / saved).write_bytes(b"not a checkpoint")
+    for foreign in ("{}", "[1, 2]", "not json"):  # one line each, no traceback
+        (tmp_path / "config.json").write_text(foreign)
+        with pytest.raises(ConfigError, match="not a GoalLadder run's config") as error:
+            load(tmp_path)
+        assert "\n" not in str(error.value)
+    cfg = goalladder.default_config("cartpole", "oracle", "debug")
+    (tmp_path / "config.json").write_text(json.dumps(to_jsonable(cfg)))
     with pytest.raises(ConfigError, match=damaged):
         load(tmp_path)

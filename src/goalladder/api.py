@@ -18,7 +18,6 @@ from the file is run.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from goalladder.config import TrainConfig, from_jsonable
+from goalladder.config import TrainConfig, read_run_config
 from goalladder.errors import ConfigError
 from goalladder.rl.sac import Actor
 from goalladder.runs import POLICY, CheckpointError, load_checkpoint
@@ -74,14 +73,17 @@ def load_run(run_dir: Path | str) -> tuple[TrainConfig, dict[str, Any]]:
     """A run's resolved config and the checkpoint a rerun would resume from. What is not a
     run (no config.json or checkpoint, or a damaged one) raises ConfigError with one line."""
     run_dir = Path(run_dir)
-    config_path = run_dir / "config.json"
+    missing = ConfigError(f"{run_dir} holds no run (config.json and a checkpoint)")
+    if not (run_dir / "config.json").exists():
+        raise missing
+    cfg = read_run_config(run_dir)[0]  # before the checkpoint, the larger read
     try:
         state = load_checkpoint(run_dir, quiet=True)
     except CheckpointError as error:
         raise ConfigError(str(error)) from None
-    if state is None or not config_path.exists():
-        raise ConfigError(f"{run_dir} holds no run (config.json and a checkpoint)")
-    return from_jsonable(TrainConfig, json.loads(config_path.read_text())), state
+    if state is None:
+        raise missing
+    return cfg, state
 
 
 def load_policy(run_dir: Path | str, device: str = "cpu") -> Policy:
@@ -89,7 +91,7 @@ def load_policy(run_dir: Path | str, device: str = "cpu") -> Policy:
     path, config_path = run_dir / POLICY, run_dir / "config.json"
     if not path.exists() or not config_path.exists():
         raise ConfigError(f"{run_dir} holds no policy (config.json and {POLICY})")
-    cfg = from_jsonable(TrainConfig, json.loads(config_path.read_text()))
+    cfg = read_run_config(run_dir)[0]
     try:
         saved = torch.load(path, map_location=device, weights_only=True)
         actor = Actor(int(saved["obs_dim"]), int(saved["act_dim"]), cfg.sac)

@@ -25,7 +25,7 @@ from typing import Any, Literal, NoReturn, TypeVar
 
 import tyro
 
-from goalladder.config import TrainConfig, from_jsonable
+from goalladder.config import TrainConfig, read_run_config
 from goalladder.errors import ConfigError
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.errors import JudgeSetupError
@@ -166,12 +166,9 @@ def cmd_eval(argv: list[str]) -> int:
         fail(f"{args.run_dir} holds no checkpoint (config.json and checkpoint.pt)")
     # The run's own config through the training's builders: the same env, agent and rule.
     try:
-        stored = json.loads((args.run_dir / "config.json").read_text())
-        if not isinstance(stored, dict) or not {"env", "method", "sac"} <= set(stored):
-            raise ValueError("no env, method and sac settings")
-        cfg = from_jsonable(TrainConfig, stored)
-    except (ValueError, TypeError, AttributeError) as error:
-        fail(f"{args.run_dir}/config.json is not a GoalLadder run's config ({error})")
+        cfg, stored = read_run_config(args.run_dir)
+    except ConfigError as error:
+        fail(str(error))
     if "start_noise" not in stored.get("env", {}):
         cfg.env.start_noise = 0.0  # runs from before the option started fixed
     if cfg.env.name not in ENV_SPECS:

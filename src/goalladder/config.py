@@ -7,6 +7,7 @@ the paper's settings); the command line then overrides any field (``--sac.batch-
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
@@ -16,6 +17,7 @@ from goalladder.baselines.fixed_goal import FixedGoalConfig
 from goalladder.baselines.rl_vlm_f import RLVLMFConfig
 from goalladder.baselines.roboclip import RoboCLIPConfig
 from goalladder.baselines.vlm_rm import VLMRMConfig
+from goalladder.errors import ConfigError
 from goalladder.judges.config import JudgeConfig
 from goalladder.rl.sac import SACConfig
 
@@ -227,6 +229,21 @@ def from_jsonable(cls: type[T], data: dict[str, Any]) -> T:
             value = Path(value)
         kwargs[f.name] = value
     return cls(**kwargs)
+
+
+def read_run_config(run_dir: Path) -> tuple[TrainConfig, dict[str, Any]]:
+    """A run directory's config.json as a TrainConfig, with the stored JSON (which says what
+    an older run lacks). A file that is not a run's config raises ConfigError with one line."""
+    path = run_dir / "config.json"
+    try:
+        stored = json.loads(path.read_text())
+        if not isinstance(stored, dict) or not {"env", "method", "sac"} <= set(stored):
+            raise ValueError("no env, method and sac settings")
+        return from_jsonable(TrainConfig, stored), stored
+    except FileNotFoundError:
+        raise ConfigError(f"{run_dir} holds no config.json") from None
+    except (OSError, ValueError, TypeError, AttributeError) as error:
+        raise ConfigError(f"{path} is not a GoalLadder run's config ({error})") from None
 
 
 def preset_config(env_name: str, method: str = "goalladder", preset: Preset = "cpu") -> TrainConfig:
