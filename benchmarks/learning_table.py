@@ -8,7 +8,9 @@ final success (each seed's mean of its last three evaluations), max success (eac
 best evaluation after the pre-training), mean +- std over seeds; how many seeds reached
 0.9 after the pre-training, and the median steps, queries and wall time at that first
 success; the run's wall time. Writes results/learning_table.md and learning_tasks.png (one
-panel per task: mean success with a 95% bootstrap band over seeds).
+panel per task: mean success with a 95% bootstrap band over seeds). ``--readme FILE`` also
+puts the table in FILE between the lines ``<!-- learning_table -->`` and
+``<!-- /learning_table -->``, so the copy there cannot go stale.
 """
 
 from __future__ import annotations
@@ -52,8 +54,18 @@ def method_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def fmt(value: float | None, spec: str) -> str:
-    return "-" if value is None else format(value, spec)
+def fmt(value: float | None, spec: str, unit: str = "") -> str:
+    return "-" if value is None else format(value, spec) + unit
+
+
+def put_in_readme(readme: Path, table: str) -> None:
+    """Replace the block between the markers in ``readme`` with ``table``."""
+    begin, end = "<!-- learning_table -->\n", "<!-- /learning_table -->"
+    text = readme.read_text()
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise SystemExit(f"{readme}: needs one {begin.strip()} line and one {end} line after it")
+    head, rest = text.split(begin)
+    readme.write_text(head + begin + table + "\n" + end + rest.split(end, 1)[1])
 
 
 def main() -> None:
@@ -62,6 +74,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", required=True, help="learning.py labels")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--name", default="learning", help="stem of the table and figure")
+    parser.add_argument("--readme", type=Path, help="a Markdown file to put the table in")
     args = parser.parse_args()
 
     lines = [
@@ -74,7 +87,11 @@ def main() -> None:
         path = args.out / f"learning_{env}.json"
         rows = json.loads(path.read_text()) if path.exists() else []
         for method in args.methods:
-            mine = sorted((r for r in rows if r["method"] == method), key=lambda r: r["seed"])
+            # A run stopped before its first evaluation has nothing to count yet.
+            mine = sorted(
+                (r for r in rows if r["method"] == method and r["eval_curve"]),
+                key=lambda r: r["seed"],
+            )
             if not mine:
                 continue
             m = method_row(mine)
@@ -83,7 +100,7 @@ def main() -> None:
                 f"| {env} | {method} | {m['seeds']} | {m['steps']:,} "
                 f"| {final[0]:.2f} ± {final[1]:.2f} | {best[0]:.2f} ± {best[1]:.2f} "
                 f"| {m['reached']}/{m['seeds']} | {fmt(m['first_step'], ',.0f')} "
-                f"| {fmt(m['first_queries'], ',.0f')} | {fmt(m['first_wall_s'], ',.0f')} s "
+                f"| {fmt(m['first_queries'], ',.0f')} | {fmt(m['first_wall_s'], ',.0f', ' s')} "
                 f"| {m['wall_s']:,.0f} s |"
             )
             curves.setdefault(env, {})[method] = [
@@ -97,6 +114,8 @@ def main() -> None:
     table = "\n".join(lines)
     print(table)
     (args.out / f"{args.name}_table.md").write_text(table + "\n")
+    if args.readme is not None:
+        put_in_readme(args.readme, table)
     if curves:
         plot_task_grid(
             curves,
