@@ -5,8 +5,8 @@ For each run directory (any method with a learned reward; GoalLadder's above all
 - over training, from metrics.jsonl: the stored reward's mean over the replay at each relabel
   and its correlation with the task's true progress (the relabel diagnostics);
 - at the checkpoint, over the replay: the reward's mean, the share of stored transitions paid
-  more than 0.01, Spearman's correlation with progress, and the mean reward of the 10% most
-  progressed transitions against the rest;
+  more than 0.01, Spearman's correlation with progress, and the mean reward of the transitions
+  in the top quarter of the stored progress's range against those in its bottom quarter;
 - on the final policy's own episodes (deterministic, ``--episodes`` starts): success, and the
   reward the run's reward source pays on the steps where the task is done against the others.
 
@@ -53,13 +53,18 @@ def replay_figures(replay: dict[str, Any]) -> dict[str, float]:
     n = min(int(replay["total_added"]), int(replay["capacity"]))
     reward = np.asarray(replay["reward"][:n], dtype=np.float64).ravel()
     progress = np.asarray(replay["progress"][:n], dtype=np.float64).ravel()
-    top = progress >= np.quantile(progress, 0.9)
+    # Quarters of progress's range, not quantiles: on Metaworld most stored states tie at the
+    # object's start, and a top decile by rank would be made of them.
+    low, high = progress.min(), progress.max()
+    most = progress >= high - (high - low) / 4
+    least = progress <= low + (high - low) / 4
     return {
         "replay_reward_mean": float(reward.mean()),
         "replay_share_paid": float((reward > 0.01).mean()),
         "replay_spearman": rank_correlation(torch.from_numpy(reward), torch.from_numpy(progress)),
-        "replay_reward_top10_progress": float(reward[top].mean()),
-        "replay_reward_rest": float(reward[~top].mean()) if (~top).any() else float("nan"),
+        "replay_most_progressed": int(most.sum()),
+        "replay_reward_most_progressed": float(reward[most].mean()),
+        "replay_reward_least_progressed": float(reward[least].mean()),
     }
 
 
@@ -191,14 +196,16 @@ def main() -> None:
         print(json.dumps({k: v for k, v in row.items() if k != "curves"}), flush=True)
     header = (
         "| run | step | replay: reward mean | paid > 0.01 | Spearman with progress | "
-        "top 10% progress / rest | policy success | its reward when done / otherwise |"
+        "most / least progressed quarter (frames) | policy success | "
+        "its reward when done / otherwise |"
     )
     lines = [header, "|" + "---|" * 8]
     for r in rows:
         lines.append(
             f"| `{r['run']}` | {r['step']:,} | {r['replay_reward_mean']:.4f} | "
             f"{r['replay_share_paid']:.1%} | {r['replay_spearman']:+.2f} | "
-            f"{r['replay_reward_top10_progress']:.4f} / {r['replay_reward_rest']:.4f} | "
+            f"{r['replay_reward_most_progressed']:.4f} / {r['replay_reward_least_progressed']:.4f} "
+            f"({r['replay_most_progressed']:,}) | "
             f"{r['policy_success']:.2f} | {r['policy_reward_when_done']:.4f} / "
             f"{r['policy_reward_otherwise']:.4f} |"
         )

@@ -1,0 +1,38 @@
+"""benchmarks/reward_in_runs.py: the replay's figures, on a replay where most states tie."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "reward_in_runs.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("reward_in_runs", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_most_progressed_frames_are_read_by_range_not_by_rank():
+    # 990 states tied at the object's start (as on Metaworld), 10 near the goal.
+    progress = np.full(1000, -0.2)
+    progress[:10] = np.linspace(-0.03, -0.01, 10)
+    reward = np.where(progress > -0.1, 0.5, 0.01)
+    replay = {
+        "total_added": 1000, "capacity": 2000,
+        "reward": np.concatenate([reward, np.zeros(1000)])[:, None].astype(np.float32),
+        "progress": np.concatenate([progress, np.zeros(1000)])[:, None].astype(np.float32),
+    }  # fmt: skip
+    figures = _script().replay_figures(replay)
+    assert figures["replay_most_progressed"] == 10
+    assert np.isclose(figures["replay_reward_most_progressed"], 0.5)
+    assert np.isclose(figures["replay_reward_least_progressed"], 0.01)
+    assert np.isclose(figures["replay_reward_mean"], 0.01 * 0.99 + 0.5 * 0.01)
+    assert figures["replay_share_paid"] == 0.01 and figures["replay_spearman"] > 0.1
