@@ -2,29 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
+from benchmark_scripts import load_benchmark
 
 from goalladder.judges.base import Verdict
 from goalladder.method.goal_buffer import GoalBuffer
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "goal_games.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("goal_games", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_games_are_read_back_from_the_rating_history():
-    goal_games = _script()
+    goal_games = load_benchmark("goal_games")
     frame = np.zeros((4, 4, 3), np.uint8)
     buffer = GoalBuffer(capacity=5, seed=0)
     buffer.seed_with([frame] * 3, [0.1, 0.2, 0.3], step=0)

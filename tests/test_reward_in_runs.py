@@ -2,22 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "reward_in_runs.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("reward_in_runs", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+from benchmark_scripts import load_benchmark
 
 
 def test_most_progressed_frames_are_read_by_range_not_by_rank():
@@ -30,7 +16,7 @@ def test_most_progressed_frames_are_read_by_range_not_by_rank():
         "reward": np.concatenate([reward, np.zeros(1000)])[:, None].astype(np.float32),
         "progress": np.concatenate([progress, np.zeros(1000)])[:, None].astype(np.float32),
     }  # fmt: skip
-    figures = _script().replay_figures(replay)
+    figures = load_benchmark("reward_in_runs").replay_figures(replay)
     assert figures["replay_most_progressed"] == 10
     assert np.isclose(figures["replay_reward_most_progressed"], 0.5)
     assert np.isclose(figures["replay_reward_least_progressed"], 0.01)
