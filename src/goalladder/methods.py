@@ -83,7 +83,7 @@ def _fixed_goal(parts: Parts) -> RewardSource:
 
 
 def _check_goalladder(cfg: TrainConfig) -> None:
-    from goalladder.method.goalladder import check_goalladder
+    from goalladder.method.checks import check_goalladder
 
     check_goalladder(cfg.goalladder)
 
