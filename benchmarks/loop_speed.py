@@ -31,8 +31,9 @@ import torch
 from goalladder.cli import train_config_from_argv
 from goalladder.method.vae import encode_mean
 from goalladder.monitor import MetricsLogger
+from goalladder.preflight import prepare
 from goalladder.report.plots import read_metrics
-from goalladder.runner import build_trainer, prepare
+from goalladder.runner import build_trainer
 
 
 def timing_run_flags(steps: int) -> list[str]:

@@ -24,8 +24,9 @@ from loop_speed import timing_run_flags  # benchmarks/ is on sys.path when run a
 
 from goalladder.cli import train_config_from_argv
 from goalladder.envs import make_env
+from goalladder.preflight import prepare
 from goalladder.report.plots import read_metrics
-from goalladder.runner import prepare, run_training
+from goalladder.runner import run_training
 
 
 def ours(env: str, steps: int, batch: int, hidden: int, depth: int, lr: float, seed: int) -> float:

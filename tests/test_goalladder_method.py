@@ -16,8 +16,9 @@ from goalladder.method.diagnostics import RelabelDiagnostics, rank_correlation
 from goalladder.method.goalladder import GoalLadderReward
 from goalladder.method.latent_reward import latent_distances
 from goalladder.method.vae import encode_mean
+from goalladder.preflight import prepare
 from goalladder.rl.replay import ReplayBuffer
-from goalladder.runner import prepare, run_training
+from goalladder.runner import run_training
 
 SIZE = 32
 

@@ -12,12 +12,11 @@ import pytest
 import torch
 from tiny_models import CLIP_EMBED, save_tiny_clip, save_tiny_dinov2
 
+from goalladder.baselines.configs import VLMRMConfig, check_vlm_rm
 from goalladder.baselines.vlm_rm import (
     BASELINE_PROMPTS,
-    VLMRMConfig,
     VLMRMReward,
     build_vlm_rm,
-    check_vlm_rm,
     prompt_target,
     vlm_rm_reward,
 )

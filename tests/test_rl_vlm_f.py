@@ -10,12 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from goalladder.baselines.rl_vlm_f import (
-    FrameRewardCNN,
-    RLVLMFConfig,
-    RLVLMFReward,
-    bradley_terry_loss,
-)
+from goalladder.baselines.configs import RLVLMFConfig
+from goalladder.baselines.rl_vlm_f import FrameRewardCNN, RLVLMFReward, bradley_terry_loss
 from goalladder.envs import make_env
 from goalladder.judges.pool import JudgePool
 from goalladder.judges.simulated import SimulatedTeacher, TeacherConfig

@@ -7,7 +7,8 @@ import torch
 
 from goalladder.rl.pretrain import RunningStd, knn_distance, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer, whole_episodes
-from goalladder.rl.sac import SAC, Batch, EnsembleLinear, SACConfig
+from goalladder.rl.sac import SAC, Batch, EnsembleLinear
+from goalladder.rl.sac_config import SACConfig
 
 OBS, ACT, B = 5, 2, 32
 

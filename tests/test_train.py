@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from goalladder.cli import main, train_config_from_argv
-from goalladder.runner import prepare, run_training
+from goalladder.preflight import prepare
+from goalladder.runner import run_training
 
 CLI = [sys.executable, "-m", "goalladder.cli"]
 DEBUG = ["--preset", "debug", "--no-progress-bar"]
@@ -33,6 +34,32 @@ def test_bad_input_is_one_line_and_exit_2_writing_nothing(tmp_path):
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
     rows = [line for line in out.read_text().splitlines() if line.startswith("| ")][1:]
     assert len(rows) >= 20 and all(row.endswith("| yes |") for row in rows)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--env", "nope"],
+        ["--env", "drawer-open", "--steps", "0"],
+        ["--env", "cartpole", "--judge", "gemini"],
+        ["--env", "cartpole", "--method", "rl-vlm-f", "--rl-vlm-f.ensemble", "0"],
+    ],
+)
+def test_bad_input_is_answered_before_torch_or_an_environment_loads(args, monkeypatch):
+    """The checks (config, method registry, preflight) import neither torch nor mujoco, so a
+    bad option costs a second, not the seconds torch takes to load."""
+    monkeypatch.delenv("GEMINI_API_KEY", raising=False)
+    monkeypatch.delenv("GOOGLE_API_KEY", raising=False)
+    probe = (
+        "import sys\nfrom goalladder.cli import main\n"
+        "try:\n    main(sys.argv[1:])\nexcept SystemExit as stop:\n"
+        "    loaded = sorted({'torch', 'mujoco', 'metaworld'} & set(sys.modules))\n"
+        "    print(stop.code, loaded)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe, "train", *args],
+                            capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert result.stdout.strip() == "2 []", result.stdout + result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
 
 
 def test_envs_lists_the_seven_tasks(capsys):

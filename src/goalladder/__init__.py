@@ -1,6 +1,7 @@
 """GoalLadder: incremental goal discovery with vision-language models."""
 
 import os
+from typing import TYPE_CHECKING, Any
 
 # torch's CPU threads otherwise spin while they wait for work: when another job holds a core,
 # two such threads slowed a cpu-preset run from ~60 to ~4 env steps/s on two cores. Passive
@@ -15,7 +16,22 @@ choose_gl_backend()
 
 __version__ = "0.1.0"
 
-from goalladder.api import RunResult, load_policy, load_run, train  # noqa: E402
-from goalladder.methods import default_config  # noqa: E402
-
 __all__ = ["RunResult", "default_config", "load_policy", "load_run", "train"]
+
+if TYPE_CHECKING:
+    from goalladder.api import RunResult, load_policy, load_run, train
+    from goalladder.methods import default_config
+
+
+def __getattr__(name: str) -> Any:
+    """The public names, imported when first used: the command line imports this package,
+    and a bad option must be answered before torch is loaded (goalladder.preflight)."""
+    if name in ("RunResult", "load_policy", "load_run", "train"):
+        from goalladder import api
+
+        return getattr(api, name)
+    if name == "default_config":
+        from goalladder.methods import default_config
+
+        return default_config
+    raise AttributeError(f"module 'goalladder' has no attribute {name!r}")

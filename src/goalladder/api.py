@@ -48,7 +48,8 @@ class RunResult:
 def train(config: TrainConfig) -> RunResult:
     """Train (or resume) the run ``config`` describes. Bad input raises ConfigError (or the
     judge's JudgeSetupError) before any compute."""
-    from goalladder.runner import prepare, run_training
+    from goalladder.preflight import prepare
+    from goalladder.runner import run_training
 
     run_dir = prepare(config)
     return RunResult(run_dir, run_training(config, run_dir))

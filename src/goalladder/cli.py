@@ -107,7 +107,7 @@ def train_config_from_argv(argv: list[str]) -> TrainConfig:
 def cmd_train(argv: list[str]) -> int:
     from goalladder.errors import RunHalted
     from goalladder.judges.errors import JudgeSetupError
-    from goalladder.runner import ConfigError, prepare, run_training
+    from goalladder.preflight import prepare
     from goalladder.runs import CheckpointError, RunDirError
 
     cfg = train_config_from_argv(argv)
@@ -115,6 +115,8 @@ def cmd_train(argv: list[str]) -> int:
         run_dir = prepare(cfg)
     except (ConfigError, JudgeSetupError, RunDirError) as error:
         fail(str(error))
+    from goalladder.runner import run_training  # torch and the environments load here
+
     try:
         summary = run_training(cfg, run_dir)
     except CheckpointError as error:  # raised before any compute: the resume's first step

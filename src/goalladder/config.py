@@ -13,13 +13,12 @@ from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
+from goalladder.baselines.configs import RLVLMFConfig, VLMRMConfig
 from goalladder.baselines.fixed_goal import FixedGoalConfig
-from goalladder.baselines.rl_vlm_f import RLVLMFConfig
 from goalladder.baselines.roboclip import RoboCLIPConfig
-from goalladder.baselines.vlm_rm import VLMRMConfig
 from goalladder.errors import ConfigError
 from goalladder.judges.config import JudgeConfig
-from goalladder.rl.sac import SACConfig
+from goalladder.rl.sac_config import SACConfig
 
 Preset = Literal["debug", "cpu", "paper"]
 PRESETS: tuple[Preset, ...] = ("debug", "cpu", "paper")

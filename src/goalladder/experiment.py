@@ -157,7 +157,7 @@ def load_experiment(path: Path) -> Experiment:
 def check_runs(runs: Iterable[RunSpec]) -> None:
     """Parse and validate every run's configuration before any compute (no judge probe)."""
     from goalladder.cli import train_config_from_argv
-    from goalladder.runner import validate
+    from goalladder.preflight import validate
 
     for run in runs:
         captured = io.StringIO()

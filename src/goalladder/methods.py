@@ -13,10 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 from goalladder.config import TrainConfig
 from goalladder.errors import ConfigError
-from goalladder.reward_source import Parts, RewardSource
+
+if TYPE_CHECKING:  # the registry is read at start-up, before torch is loaded
+    from goalladder.reward_source import Parts, RewardSource
 
 
 @dataclass(frozen=True)
@@ -89,13 +92,13 @@ def _check_goalladder(cfg: TrainConfig) -> None:
 
 
 def _check_rl_vlm_f(cfg: TrainConfig) -> None:
-    from goalladder.baselines.rl_vlm_f import check_rl_vlm_f
+    from goalladder.baselines.configs import check_rl_vlm_f
 
     check_rl_vlm_f(cfg.rl_vlm_f)
 
 
 def _check_vlm_rm(cfg: TrainConfig) -> None:
-    from goalladder.baselines.vlm_rm import check_vlm_rm
+    from goalladder.baselines.configs import check_vlm_rm
 
     check_vlm_rm(cfg.vlm_rm)
 

@@ -1,9 +1,8 @@
-"""Turn a configuration into a trainer with its parts, check it first, and run it."""
+"""Turn a configuration into a trainer with its parts and run it (checked first by
+``goalladder.preflight``)."""
 
 from __future__ import annotations
 
-import importlib.util
-import json
 from pathlib import Path
 from typing import Any
 
@@ -13,21 +12,18 @@ import torch
 
 from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS, make_env
-from goalladder.envs.wrappers import ContinuePastTerminal, check_frame_size
+from goalladder.envs.wrappers import ContinuePastTerminal
 from goalladder.errors import ConfigError
-from goalladder.learned import changed_settings
 from goalladder.methods import method_spec
 from goalladder.monitor import MetricsLogger, WandbSettings
+from goalladder.preflight import check_device, prepare
 from goalladder.reward_source import Parts, RewardSource
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import (
     RunDirError,
     clear_run,
-    has_checkpoint,
     load_checkpoint,
-    lock_run_dir,
-    prepare_run_dir,
     to_jsonable,
     unlock_run_dir,
     write_run_metadata,
@@ -36,115 +32,14 @@ from goalladder.trainer import Trainer
 
 
 def resolve_device(name: str) -> torch.device:
+    check_device(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for but no CUDA device is visible")
     return torch.device(name)
 
 
 def instruction_of(cfg: TrainConfig) -> str:
     return cfg.instruction if cfg.instruction is not None else ENV_SPECS[cfg.env.name].instruction
-
-
-def validate(cfg: TrainConfig) -> None:
-    """Every check that needs no compute: bad input fails here, with one line."""
-    if cfg.env.name not in ENV_SPECS:
-        raise ConfigError(f"unknown env {cfg.env.name!r}; choose one of: {', '.join(ENV_SPECS)}")
-    if cfg.instruction is not None and not cfg.instruction.strip():
-        raise ConfigError("the instruction is empty")
-    method = method_spec(cfg.method)
-    if method.uses_frames:
-        try:
-            check_frame_size(cfg.env.frame_size)
-        except ValueError as error:
-            raise ConfigError(f"--env.{error}".replace("frame_size", "frame-size")) from None
-    if not 0.0 <= cfg.env.start_noise <= 0.2:
-        noise = cfg.env.start_noise
-        raise ConfigError(f"--env.start-noise must be in [0, 0.2] metres, got {noise}")
-    positive = {
-        "steps": cfg.steps,
-        "eval-every": cfg.eval_every,
-        "eval-episodes": cfg.eval_episodes,
-        "checkpoint-every": cfg.checkpoint_every,
-        "log-every": cfg.log_every,
-        "sac.batch-size": cfg.sac.batch_size,
-        "sac.hidden-dim": cfg.sac.hidden_dim,
-        "sac.hidden-depth": cfg.sac.hidden_depth,
-    }
-    if method.uses_frames:
-        positive["reward.frame-capacity"] = cfg.reward.frame_capacity
-    for name, value in positive.items():
-        if value <= 0:
-            raise ConfigError(f"--{name} must be positive, got {value}")
-    if method.check is not None:
-        method.check(cfg)
-    if not 0.0 <= cfg.exploration_bonus < float("inf"):
-        raise ConfigError(f"--exploration-bonus must be >= 0, got {cfg.exploration_bonus}")
-    if cfg.wandb and importlib.util.find_spec("wandb") is None:
-        raise ConfigError("--wandb needs the wandb package: pip install wandb")
-    if cfg.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {cfg.seed}")
-    if cfg.seed_steps < 0 or cfg.pretrain_steps < 0:
-        raise ConfigError("--seed-steps and --pretrain-steps must be >= 0")
-    if cfg.replay_capacity is not None and cfg.replay_capacity <= cfg.sac.batch_size:
-        raise ConfigError("--replay-capacity must exceed --sac.batch-size")
-    if not 0.0 < cfg.sac.discount < 1.0:
-        raise ConfigError(f"--sac.discount must be in (0, 1), got {cfg.sac.discount}")
-    resolve_device(cfg.device)
-
-
-def run_dir_of(cfg: TrainConfig) -> Path:
-    return cfg.run_dir if cfg.run_dir is not None else cfg.default_run_dir()
-
-
-# What a rerun may change in a run it resumes: its length, and with it the replay's capacity
-# (which follows the length by default; the replay refuses a capacity its ring cannot take).
-RESUMABLE_CHANGES = frozenset({"steps", "replay_capacity"})
-
-
-def check_resumable(run_dir: Path, cfg: TrainConfig) -> None:
-    """A checkpoint of a different run in the same directory is refused, not overwritten."""
-    stored = run_dir / "config.json"
-    if cfg.fresh or not has_checkpoint(run_dir) or not stored.exists():
-        return
-    old = json.loads(stored.read_text())
-    new = to_jsonable(cfg)
-    for key in ("method", "seed"):
-        if old.get(key) != new.get(key):
-            raise ConfigError(
-                f"{run_dir} holds a run with {key}={old.get(key)!r}; "
-                "use --fresh or another --run-dir"
-            )
-    if old["env"]["name"] != cfg.env.name:
-        raise ConfigError(
-            f"{run_dir} holds a run of {old['env']['name']!r}; use --fresh or another --run-dir"
-        )
-    # Resuming with other settings would mix two configurations in one run; only its length
-    # may change (extending a run). Settings are read as the report reads them (older
-    # config.json files against today's schema; where it writes or how fast: not compared).
-    changed = changed_settings(old, new, allowed=RESUMABLE_CHANGES)
-    if changed:
-        shown = ", ".join(f"{n}: {a!r} -> {b!r}" for n, a, b in changed[:3])
-        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
-        raise ConfigError(
-            f"{run_dir} holds a run with other settings ({shown}{more}); rerun it with its "
-            "own settings, or use --fresh or another --run-dir"
-        )
-
-
-def prepare(cfg: TrainConfig) -> Path:
-    """Validate, probe the judge and the run directory: all before any compute."""
-    validate(cfg)
-    if method_spec(cfg.method).uses_judge:
-        from goalladder.judges.factory import probe_judge
-
-        probe_judge(cfg.judge)
-    run_dir = run_dir_of(cfg)
-    check_resumable(run_dir, cfg)  # before the lock file: a refused directory gets nothing
-    prepare_run_dir(run_dir)
-    lock_run_dir(run_dir)
-    return run_dir
 
 
 def build_reward_source(cfg: TrainConfig, run_dir: Path, device: torch.device) -> RewardSource:

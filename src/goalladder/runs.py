@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 logger = logging.getLogger(__name__)
 
@@ -142,6 +141,8 @@ def package_versions() -> dict[str, str | None]:
 
 
 def write_run_metadata(run_dir: Path, config: Any) -> None:
+    import torch  # here and below, not at the top: the start-up checks use this module
+
     write_json_atomic(run_dir / "config.json", config)
     write_json_atomic(
         run_dir / "meta.json",
@@ -164,6 +165,8 @@ def save_checkpoint(run_dir: Path, state: dict[str, Any], name: str = CHECKPOINT
     (full disk) removes its temporary file and raises OSError, the old files untouched."""
     path = run_dir / name
     tmp = path.with_name(path.name + ".tmp")
+    import torch
+
     buffer = io.BytesIO()
     torch.save(state, buffer)  # in memory first: torch's writer hides a full disk's OSError
     try:
@@ -275,6 +278,8 @@ def load_checkpoint(run_dir: Path, *, quiet: bool = False) -> dict[str, Any] | N
 def _read_checkpoint(path: Path) -> dict[str, Any]:
     if not path.exists():
         raise CheckpointError(f"{path} is missing")
+    import torch
+
     try:
         with torch.serialization.safe_globals(_SAFE_GLOBALS):
             state = torch.load(path, map_location="cpu", weights_only=True)

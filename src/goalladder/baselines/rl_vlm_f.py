@@ -18,15 +18,14 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from goalladder.errors import ConfigError
+from goalladder.baselines.configs import RLVLMFConfig
 from goalladder.judges.base import Observation, Query, Verdict
 from goalladder.judges.pool import Result
 from goalladder.method.vae import frames_to_input
@@ -35,52 +34,6 @@ from goalladder.rl.replay import ReplayBuffer
 if TYPE_CHECKING:
     from goalladder.judges.pool import JudgePool
     from goalladder.reward_source import Parts
-
-
-@dataclass
-class RLVLMFConfig:
-    schedule: Literal["goalladder", "own"] = "goalladder"
-    """goalladder: 2 x goalladder.queries-per-feedback pairs every goalladder.feedback-every
-    steps and a reward update every goalladder.target-update-every steps (GoalLadder's
-    feedback rate, as the paper compares them); own: RL-VLM-F's schedule (own-queries pairs,
-    then a reward update, every own-every steps)."""
-    own_every: int | None = None
-    """Steps between sessions on the own schedule; None: 5000 on Gym, 4000 on Metaworld."""
-    own_queries: int | None = None
-    """Pairs per session on the own schedule; None: 50 on Gym, 40 on Metaworld."""
-    ensemble: int = 3
-    """Reward models in the ensemble."""
-    lr: float = 3e-4
-    batch_size: int = 64
-    """Labels per gradient step."""
-    epochs: int | None = None
-    """Passes over the labels at each reward update; None: RL-VLM-F's, 50 on Gym, 10 on
-    Metaworld."""
-    label_capacity: int = 20_000
-    """Labels kept (the oldest go first), RL-VLM-F's max_feedback."""
-    recent_episodes: int = 100
-    """Pairs are drawn from frames of this many latest episodes."""
-    predict_batch_size: int = 1024
-    """Frames scored at once when the replay is relabelled."""
-
-
-def check_rl_vlm_f(cfg: RLVLMFConfig) -> None:
-    values = {
-        "ensemble": cfg.ensemble,
-        "lr": cfg.lr,
-        "batch-size": cfg.batch_size,
-        "epochs": cfg.epochs if cfg.epochs is not None else 1,
-        "label-capacity": cfg.label_capacity,
-        "recent-episodes": cfg.recent_episodes,
-        "predict-batch-size": cfg.predict_batch_size,
-        "own-every": cfg.own_every if cfg.own_every is not None else 1,
-        "own-queries": cfg.own_queries if cfg.own_queries is not None else 1,
-    }
-    for name, value in values.items():
-        if not value > 0:
-            raise ConfigError(f"--rl-vlm-f.{name} must be positive, got {value}")
-    if cfg.recent_episodes < 2:
-        raise ConfigError("--rl-vlm-f.recent-episodes must be at least 2 (pairs span two)")
 
 
 class FrameRewardCNN(nn.Module):

@@ -12,21 +12,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from goalladder.baselines.configs import VLMRMConfig, check_vlm_rm, clip_weights_dir
 from goalladder.errors import ConfigError
-from goalladder.models.weights import (
-    CLIP_HINT,
-    CLIP_WEIGHTS_ENV,
-    WeightsError,
-    check_loadable,
-    resolve_weights,
-)
+from goalladder.models.weights import WeightsError
 
 if TYPE_CHECKING:
     from goalladder.models.clip import ClipEncoder
@@ -45,31 +38,6 @@ BASELINE_PROMPTS: dict[str, str] = {
     "window-open": "window",
     "button-press-topdown": "button",
 }
-
-
-@dataclass
-class VLMRMConfig:
-    """VLM-RM: the reward of a frame is its CLIP embedding's closeness to the goal prompt's,
-    after the goal-baseline projection."""
-
-    weights: Path | None = None
-    """Local CLIP model directory (transformers save_pretrained, with its tokenizer); None:
-    $GOALLADDER_CLIP_WEIGHTS. VLM-RM's configurations used a LAION ViT-g-14; any CLIP
-    works."""
-    alpha: float = 0.5
-    """Goal-baseline regularisation in [0, 1]: 0 is the plain cosine similarity of frame and
-    goal prompt (how the GoalLadder paper describes this baseline), 1 keeps only the
-    frame's component along goal - baseline. 0.5 is what VLM-RM's released CartPole and
-    MountainCar configurations use; its paper found partial projection helps most for
-    smaller CLIP models."""
-    goal_prompt: str | None = None
-    """None: the task's VLM-RM prompt (paper appendix B)."""
-    baseline_prompt: str | None = None
-    """A description of the scene without the goal; None: the task's ("pole and cart" and
-    "a car in the mountain", VLM-RM's own, for the classic tasks; the goal's object, e.g.
-    "drawer", for Metaworld)."""
-    batch_size: int = 64
-    """Frames per CLIP forward pass when several are encoded at once."""
 
 
 def prompt_target(embeddings: torch.Tensor) -> torch.Tensor:
@@ -251,30 +219,6 @@ class VLMRMReward:
         self._corr = np.zeros(6)
 
 
-def _weights_dir(cfg: VLMRMConfig) -> Path:
-    path = resolve_weights(
-        cfg.weights, CLIP_WEIGHTS_ENV, "VLM-RM", flag="--vlm-rm.weights", hint=CLIP_HINT
-    )
-    return check_loadable(path, model_type="clip", needs_tokenizer=True)
-
-
-def check_vlm_rm(cfg: VLMRMConfig) -> None:
-    """Validate the settings and find the weights, without loading them (ConfigError)."""
-    if not 0.0 <= cfg.alpha <= 1.0:
-        raise ConfigError(f"--vlm-rm.alpha must be in [0, 1], got {cfg.alpha}")
-    if cfg.batch_size < 1:
-        raise ConfigError(f"--vlm-rm.batch-size must be positive, got {cfg.batch_size}")
-    for name, prompt in (("goal", cfg.goal_prompt), ("baseline", cfg.baseline_prompt)):
-        if prompt is not None and not prompt.strip():
-            raise ConfigError(f"--vlm-rm.{name}-prompt is empty")
-    if cfg.alpha > 0 and cfg.goal_prompt is not None and cfg.goal_prompt == cfg.baseline_prompt:
-        raise ConfigError("--vlm-rm.goal-prompt and --vlm-rm.baseline-prompt are the same")
-    try:
-        _weights_dir(cfg)
-    except WeightsError as e:
-        raise ConfigError(str(e)) from None
-
-
 def build_vlm_rm(parts: Parts, cfg: VLMRMConfig) -> VLMRMReward:
     """The VLM-RM reward source of a run: CLIP from local weights on the run's device."""
     from goalladder.models.clip import load_clip
@@ -287,7 +231,7 @@ def build_vlm_rm(parts: Parts, cfg: VLMRMConfig) -> VLMRMReward:
             f"no default VLM-RM baseline prompt for {parts.env.name}: pass --vlm-rm.baseline-prompt"
         )
     try:
-        encoder = load_clip(_weights_dir(cfg), parts.device, batch_size=cfg.batch_size)
+        encoder = load_clip(clip_weights_dir(cfg), parts.device, batch_size=cfg.batch_size)
         return VLMRMReward.from_prompts(
             encoder, [goal], [baseline], alpha=cfg.alpha, batch_size=cfg.batch_size
         )
