@@ -76,6 +76,7 @@ def test_method_list_and_unknown_method():
         (["--goalladder.reward-encoder", "dinov2"], "GOALLADDER_DINOV2_WEIGHTS"),
         (["--method", "rl-vlm-f", "--rl-vlm-f.ensemble", "0"], "rl-vlm-f.ensemble"),
         (["--goalladder.reward-gamma", "nan"], "reward-gamma"),
+        (["--method", "fixed-goal", "--fixed-goal.goals", "11"], "fixed-goal.goals"),
     ],
 )
 def test_missing_weights_and_bad_settings_are_one_line(extra, message, tmp_path):
@@ -90,6 +91,25 @@ def test_missing_weights_and_bad_settings_are_one_line(extra, message, tmp_path)
     assert result.returncode == 2, result.stderr[-2000:]
     assert result.stderr.count("\n") == 1 and message in result.stderr
     assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_fixed_goal_takes_done_frames_with_the_arm_elsewhere(tmp_path):
+    """--fixed-goal.goals 3: three done frames, the first the expert's own, the others from
+    other starts and moved on by random actions, so they differ (mostly in the arm)."""
+    from goalladder.baselines.fixed_goal import expert_goals
+    from goalladder.envs import ENV_SPECS
+    from goalladder.reward_source import Parts
+
+    cfg = default_config("drawer-close", "fixed-goal", "debug")
+    parts = Parts(cfg=cfg, run_dir=tmp_path, device=torch.device("cpu"), instruction="close",
+                  env=ENV_SPECS["drawer-close"])  # fmt: skip
+    (alone,) = expert_goals(parts, cfg.fixed_goal)
+    cfg.fixed_goal.goals = 3
+    goals = expert_goals(parts, cfg.fixed_goal)
+    assert len(goals) == 3 and (goals[0].frame == alone.frame).all()
+    assert all(abs(g.progress) < 0.06 for g in goals)  # drawer-close: done within 0.06
+    changed = [(a.frame != b.frame).any(axis=-1).mean() for a, b in zip(goals, goals[1:])]
+    assert min(changed) > 0.01, changed
 
 
 RUNS = [

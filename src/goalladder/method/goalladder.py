@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -67,9 +68,9 @@ class GoalLadderReward:
         seed: int,
         greedy: bool = False,
         observers: list[TargetObserver] | None = None,
-        fixed_goal: Observation | None = None,
+        fixed_goals: Sequence[Observation] = (),
     ) -> None:
-        """``fixed_goal`` (with no pool): the goal is given and never changes, and no judge
+        """``fixed_goals`` (with no pool): the goals are given and never change, and no judge
         is asked (the fixed-goal diagnostic); otherwise the goals come from the pool's judge."""
         self.cfg = cfg
         self.pool = pool
@@ -113,8 +114,8 @@ class GoalLadderReward:
             if pool is None
             else FeedbackSession(self.goals, pool, instruction, cfg.queries_per_feedback)
         )
-        if fixed_goal is not None:
-            self.goals.add(fixed_goal.frame, fixed_goal.progress, step=0)
+        for goal in fixed_goals:
+            self.goals.add(goal.frame, goal.progress, step=0)
         self.closeness = LatentReward(
             gamma=cfg.reward_gamma, normalisation=cfg.reward_normalisation
         )
