@@ -4,6 +4,7 @@ their real formats (tests/tiny_models.py)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -108,7 +109,7 @@ def test_fixed_goal_takes_done_frames_with_the_arm_elsewhere(tmp_path):
     goals = expert_goals(parts, cfg.fixed_goal)
     assert len(goals) == 3 and (goals[0].frame == alone.frame).all()
     assert all(abs(g.progress) < 0.06 for g in goals)  # drawer-close: done within 0.06
-    changed = [(a.frame != b.frame).any(axis=-1).mean() for a, b in zip(goals, goals[1:])]
+    changed = [(a.frame != b.frame).any(axis=-1).mean() for a, b in itertools.pairwise(goals)]
     assert min(changed) > 0.01, changed
 
 
