@@ -6,7 +6,8 @@ For each run directory (any method with a learned reward; GoalLadder's above all
   and its correlation with the task's true progress (the relabel diagnostics);
 - at the checkpoint, over the replay: the reward's mean, the share of stored transitions paid
   more than 0.01, Spearman's correlation with progress, and the mean reward of the transitions
-  in the top quarter of the stored progress's range against those in its bottom quarter;
+  in the top quarter of the stored progress's range against those in its bottom quarter, and
+  in each fifth of that range (is there a slope from the object's start to the best state?);
 - on the final policy's own episodes (deterministic, ``--episodes`` starts): success, and the
   reward the run's reward source pays on the steps where the task is done against the others.
 
@@ -49,7 +50,7 @@ from goalladder.runs import git_commit, write_json_atomic
 RESULTS = Path(__file__).resolve().parent / "results" / "reward_in_runs"
 
 
-def replay_figures(replay: dict[str, Any]) -> dict[str, float]:
+def replay_figures(replay: dict[str, Any]) -> dict[str, Any]:
     n = min(int(replay["total_added"]), int(replay["capacity"]))
     reward = np.asarray(replay["reward"][:n], dtype=np.float64).ravel()
     progress = np.asarray(replay["progress"][:n], dtype=np.float64).ravel()
@@ -58,7 +59,17 @@ def replay_figures(replay: dict[str, Any]) -> dict[str, float]:
     low, high = progress.min(), progress.max()
     most = progress >= high - (high - low) / 4
     least = progress <= low + (high - low) / 4
+    # The reward along the way, from the object at its start to the best state stored: the
+    # mean in each fifth of progress's range (a reward with no slope here gives SAC no path).
+    edges = np.linspace(low, high, 6)
+    fifths = np.clip(np.searchsorted(edges, progress, side="right") - 1, 0, 4)
+    by_fifth = [
+        [float(edges[i]), float(edges[i + 1]), int((fifths == i).sum()),
+         float(reward[fifths == i].mean()) if (fifths == i).any() else float("nan")]
+        for i in range(5)
+    ]  # fmt: skip
     return {
+        "replay_reward_by_progress_fifth": by_fifth,
         "replay_reward_mean": float(reward.mean()),
         "replay_share_paid": float((reward > 0.01).mean()),
         "replay_spearman": rank_correlation(torch.from_numpy(reward), torch.from_numpy(progress)),
@@ -209,6 +220,15 @@ def main() -> None:
             f"{r['policy_success']:.2f} | {r['policy_reward_when_done']:.4f} / "
             f"{r['policy_reward_otherwise']:.4f} |"
         )
+    lines += ["", "Mean stored reward by fifth of progress's range (stored transitions in it):", ""]
+    lines += ["| run | " + " | ".join(f"fifth {i + 1}" for i in range(5)) + " |"]
+    lines.append("|" + "---|" * 6)
+    for r in rows:
+        cells = [
+            f"{lo:.3f} to {hi:.3f}: {mean:.4f} ({n:,})"
+            for lo, hi, n, mean in r["replay_reward_by_progress_fifth"]
+        ]
+        lines.append(f"| `{r['run']}` | " + " | ".join(cells) + " |")
     ordered = [r for r in rows if "order_stored_reward" in r]
     if ordered:
         names = [k for k in ordered[0] if k.startswith("order_")]

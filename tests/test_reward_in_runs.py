@@ -22,3 +22,8 @@ def test_most_progressed_frames_are_read_by_range_not_by_rank():
     assert np.isclose(figures["replay_reward_least_progressed"], 0.01)
     assert np.isclose(figures["replay_reward_mean"], 0.01 * 0.99 + 0.5 * 0.01)
     assert figures["replay_share_paid"] == 0.01 and figures["replay_spearman"] > 0.1
+    # Fifths of the range: the tied start in the first, the ten near the goal in the last.
+    fifths = figures["replay_reward_by_progress_fifth"]
+    assert [n for _, _, n, _ in fifths] == [990, 0, 0, 0, 10]
+    assert np.isclose(fifths[0][3], 0.01) and np.isclose(fifths[4][3], 0.5)
+    assert np.isnan(fifths[2][3]) and np.isclose(fifths[4][1], progress.max())
