@@ -33,7 +33,8 @@ class FixedGoalConfig:
     done by then; drawer-open is done at ~90)."""
     goals: int = 1
     """Done frames in the goal buffer: goal k > 0 starts from another reset and takes up to
-    10 k random actions after the expert's, its last frame with the task still done."""
+    k x random_steps_per_goal random actions after the expert's, its last frame with the task
+    still done."""
     random_steps_per_goal: int = 10
     """Random actions after the expert's per goal index (goal k takes up to k times this)."""
 
