@@ -149,6 +149,7 @@ CASES = [
         "not writable",
     ),
     Case("eval: no checkpoint", ["eval", "run"], "holds no checkpoint", empty_run),
+    Case("eval: no episodes", ["eval", "run", "--episodes", "0"], "--episodes must be positive"),
     Case(
         "eval: foreign run directory", ["eval", "run"], "not a GoalLadder run's config", garbage_run
     ),

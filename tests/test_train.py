@@ -39,15 +39,18 @@ def test_bad_input_is_one_line_and_exit_2_writing_nothing(tmp_path):
 @pytest.mark.parametrize(
     "args",
     [
-        ["--env", "nope"],
-        ["--env", "drawer-open", "--steps", "0"],
-        ["--env", "cartpole", "--judge", "gemini"],
-        ["--env", "cartpole", "--method", "rl-vlm-f", "--rl-vlm-f.ensemble", "0"],
+        ["train", "--env", "nope"],
+        ["train", "--env", "drawer-open", "--steps", "0"],
+        ["train", "--env", "cartpole", "--judge", "gemini"],
+        ["train", "--env", "cartpole", "--method", "rl-vlm-f", "--rl-vlm-f.ensemble", "0"],
+        ["eval", "/no/such/run"],
+        ["eval", ".", "--episodes", "0"],
+        ["calibrate", "--env", "nope"],
     ],
 )
 def test_bad_input_is_answered_before_torch_or_an_environment_loads(args, monkeypatch):
-    """The checks (config, method registry, preflight) import neither torch nor mujoco, so a
-    bad option costs a second, not the seconds torch takes to load."""
+    """The checks (config, method registry, preflight, eval's and calibrate's own) import
+    neither torch nor mujoco, so a bad option costs a second, not the seconds torch takes."""
     monkeypatch.delenv("GEMINI_API_KEY", raising=False)
     monkeypatch.delenv("GOOGLE_API_KEY", raising=False)
     probe = (
@@ -56,7 +59,7 @@ def test_bad_input_is_answered_before_torch_or_an_environment_loads(args, monkey
         "    loaded = sorted({'torch', 'mujoco', 'metaworld'} & set(sys.modules))\n"
         "    print(stop.code, loaded)\n"
     )
-    result = subprocess.run([sys.executable, "-c", probe, "train", *args],
+    result = subprocess.run([sys.executable, "-c", probe, *args],
                             capture_output=True, text=True, timeout=60)  # fmt: skip
     assert result.stdout.strip() == "2 []", result.stdout + result.stderr
     assert len(result.stderr.strip().splitlines()) == 1

@@ -159,11 +159,11 @@ class EvalConfig:
 
 def cmd_eval(argv: list[str]) -> int:
     from goalladder.envs import ENV_SPECS
-    from goalladder.evaluation import evaluate
-    from goalladder.runner import build_agent, make_env_of, resolve_device
     from goalladder.runs import CheckpointError, has_checkpoint, load_checkpoint
 
     args = parse_dataclass(EvalConfig, EvalConfig(run_dir=Path(".")), argv, "goalladder eval")
+    if args.episodes <= 0:
+        fail(f"--episodes must be positive, got {args.episodes}")
     if not (args.run_dir / "config.json").exists() or not has_checkpoint(args.run_dir):
         fail(f"{args.run_dir} holds no checkpoint (config.json and checkpoint.pt)")
     # The run's own config through the training's builders: the same env, agent and rule.
@@ -175,6 +175,9 @@ def cmd_eval(argv: list[str]) -> int:
         cfg.env.start_noise = 0.0  # runs from before the option started fixed
     if cfg.env.name not in ENV_SPECS:
         fail(f"{args.run_dir} holds a run of an unknown env {cfg.env.name!r}")
+    from goalladder.evaluation import evaluate  # torch and the environments load here
+    from goalladder.runner import build_agent, make_env_of, resolve_device
+
     try:
         checkpoint = load_checkpoint(args.run_dir)
     except CheckpointError as error:

@@ -113,7 +113,7 @@ def _check_roboclip(cfg: TrainConfig) -> None:
 def _check_fixed_goal(cfg: TrainConfig) -> None:
     from goalladder.baselines.fixed_goal import check_fixed_goal
 
-    check_fixed_goal(cfg.fixed_goal, cfg.env.name, cfg.goalladder.buffer_capacity)
+    check_fixed_goal(cfg.fixed_goal, cfg.goalladder.buffer_capacity)
 
 
 def _buffer(capacity: int) -> Callable[[TrainConfig], None]:

@@ -39,7 +39,7 @@ class FixedGoalConfig:
     """Random actions after the expert's per goal index (goal k takes up to k times this)."""
 
 
-def check_fixed_goal(cfg: FixedGoalConfig, env_name: str, buffer_capacity: int) -> None:
+def check_fixed_goal(cfg: FixedGoalConfig, buffer_capacity: int) -> None:
     if cfg.goal_step <= 0:
         raise ConfigError(f"--fixed-goal.goal-step must be positive, got {cfg.goal_step}")
     if not 1 <= cfg.goals <= buffer_capacity:
