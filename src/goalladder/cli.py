@@ -47,6 +47,11 @@ def fail(message: str) -> NoReturn:
     raise SystemExit(2)
 
 
+def require_positive(flag: str, value: int) -> None:
+    if value <= 0:
+        fail(f"{flag} must be positive, got {value}")
+
+
 def expand_aliases(argv: list[str]) -> list[str]:
     out = []
     for arg in argv:
@@ -162,8 +167,7 @@ def cmd_eval(argv: list[str]) -> int:
     from goalladder.runs import CheckpointError, has_checkpoint, load_checkpoint
 
     args = parse_dataclass(EvalConfig, EvalConfig(run_dir=Path(".")), argv, "goalladder eval")
-    if args.episodes <= 0:
-        fail(f"--episodes must be positive, got {args.episodes}")
+    require_positive("--episodes", args.episodes)
     if not (args.run_dir / "config.json").exists() or not has_checkpoint(args.run_dir):
         fail(f"{args.run_dir} holds no checkpoint (config.json and checkpoint.pt)")
     # The run's own config through the training's builders: the same env, agent and rule.
@@ -254,8 +258,7 @@ def cmd_calibrate(argv: list[str]) -> int:
     args = parse_dataclass(CalibrateConfig, CalibrateConfig(), argv, "goalladder calibrate")
     if args.env not in ENV_SPECS:
         fail(f"unknown env {args.env!r}; choose one of: {', '.join(ENV_SPECS)}")
-    if args.pairs <= 0:
-        fail(f"--pairs must be positive, got {args.pairs}")
+    require_positive("--pairs", args.pairs)
     instruction = (
         args.instruction if args.instruction is not None else ENV_SPECS[args.env].instruction
     )
@@ -309,8 +312,7 @@ def cmd_sweep(argv: list[str]) -> int:
     from goalladder.sweep import run_sweep
 
     args = parse_dataclass(SweepArgs, SweepArgs(experiment=Path(".")), argv, "goalladder sweep")
-    if args.workers < 1:
-        fail(f"--workers must be positive, got {args.workers}")
+    require_positive("--workers", args.workers)
     try:
         experiment = load_experiment(args.experiment)
     except ConfigError as error:
