@@ -371,6 +371,24 @@ def test_start_noise_moves_the_hand_start_per_episode_and_repeats_with_the_seed(
 
 
 @metaworld_only
+def test_shaped_progress_is_metaworlds_reward_and_rises_while_the_hand_reaches() -> None:
+    distance = make_env("drawer-open", seed=0)
+    shaped = make_env("drawer-open", seed=0, progress="shaped")
+    expert = expert_policy(shaped)
+    (obs, info), (_, distance_info) = shaped.reset(seed=0), distance.reset(seed=0)
+    start_progress, start_distance = info["progress"], distance_info["progress"]
+    for _ in range(15):  # the expert is still on its way to the handle
+        action = expert(obs)
+        obs, reward, *_, info = shaped.step(action)
+        *_, distance_info = distance.step(action)
+        assert info["progress"] == pytest.approx(reward)  # Metaworld's own dense reward
+    assert distance_info["progress"] == pytest.approx(start_distance, abs=1e-3)  # not moved
+    assert info["progress"] > start_progress + 0.2  # yet the shaped progress rose
+    with pytest.raises(ValueError, match="Metaworld tasks only"):
+        make_env("cartpole", progress="shaped")
+
+
+@metaworld_only
 def test_large_frames_and_full_quality_render() -> None:
     env = make_env("drawer-open", seed=0, frame_size=512, fast_render=False)
     env.reset()

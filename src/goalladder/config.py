@@ -45,6 +45,11 @@ class EnvConfig:
     """Metaworld: each episode starts with the hand drawn uniformly within this many metres
     (per axis) of its rest position, so that evaluation episodes differ; 0: Metaworld's
     fixed start, where a deterministic policy's evaluation episodes are all one episode."""
+    progress: Literal["distance", "shaped"] = "distance"
+    """Ground truth the simulated teacher answers from (and diagnostics report): distance,
+    minus the object's distance to its goal; shaped (Metaworld only, beyond the paper), the
+    task's dense reward of the state, which also grows as the gripper nears the object
+    before the object moves, as B-Pref's teachers read a task's true reward."""
     fast_render: bool | None = None
     """No shadows, reflections or multisampling; None: on when there is no GPU."""
 

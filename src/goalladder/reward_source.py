@@ -88,6 +88,7 @@ class Parts:
         judge = self.cfg.judge
         if judge.teacher.progress_scale is None:
             # A copy: the run's config keeps None ("the task's scale"), the same for all tasks.
-            teacher = replace(judge.teacher, progress_scale=self.env.progress_scale)
+            scale = self.env.progress_scale_of(self.cfg.env.progress)
+            teacher = replace(judge.teacher, progress_scale=scale)
             judge = replace(judge, teacher=teacher)
         return build_judge_pool(judge, run_dir=self.run_dir, seed=self.cfg.seed)

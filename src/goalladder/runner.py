@@ -63,6 +63,7 @@ def make_env_of(cfg: TrainConfig, frame_size: int | None = None) -> gym.Env:
         randomize_layout=e.randomize_layout,
         start_noise=e.start_noise,
         fast_render=e.fast_render,
+        progress=e.progress,
     )
 
 

@@ -24,6 +24,9 @@ that is about 20x faster than the default settings, and the robot and objects lo
 Progress is minus the task's own distance to success, the quantity Metaworld thresholds
 for `info["success"]` (`info["obj_to_target"]` in all five tasks: handle error for the
 drawers, cube to goal for sweep-into, handle x error for the window, button depth).
+With `progress="shaped"` it is instead Metaworld's dense reward of the state, in [0, 10]: it
+also grows as the gripper nears the object, before the object moves (its reach term), the
+staged progress that B-Pref's simulated teachers read from a task's true reward.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import gymnasium as gym
 import numpy as np
 
 from goalladder.envs.mesh_lod import cell_for_frame_size, coarse_render_model, sync_visual_fields
+from goalladder.envs.registry import Progress
 from goalladder.envs.wrappers import Measurement
 from goalladder.headless import choose_gl_backend
 
@@ -97,7 +101,9 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         randomize_layout: bool = False,
         start_noise: float = 0.0,
         fast_render: bool | None = None,
+        progress: Progress = "distance",
     ) -> None:
+        self.progress_kind: Progress = progress
         env_id = f"{name}-v3"
         if env_id not in ALL_V3_ENVIRONMENTS:
             raise ValueError(f"not a Metaworld v3 task: {name!r}")
@@ -142,19 +148,25 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
             )
         obs, info = self.env.reset()
         # Metaworld reports its distances only from step(); evaluate the start state alike.
-        _, start = self.sawyer.evaluate_state(obs, _NO_ACTION)
-        self._last = _measurement(start)
+        reward, start = self.sawyer.evaluate_state(obs, _NO_ACTION)
+        self._last = self._measurement(start, reward)
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         # After a simulator instability Metaworld reports a zero distance: keep the last.
         if not self.sawyer._did_see_sim_exception:
-            self._last = _measurement(info)
+            self._last = self._measurement(info, float(reward))
         return obs, reward, terminated, truncated, info
 
     def measure(self) -> Measurement:
         return self._last
+
+    def _measurement(self, info: dict[str, Any], reward: float) -> Measurement:
+        success = bool(info["success"] > 0.5)
+        if self.progress_kind == "shaped":
+            return Measurement(success=success, progress=float(reward))
+        return Measurement(success=success, progress=-float(info["obj_to_target"]))
 
     def render(self) -> np.ndarray:
         renderer = self._renderer or self._make_renderer()
@@ -191,7 +203,3 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
     def close(self) -> None:
         self.close_renderer()
         super().close()
-
-
-def _measurement(info: dict[str, Any]) -> Measurement:
-    return Measurement(success=bool(info["success"] > 0.5), progress=-float(info["obj_to_target"]))

@@ -9,6 +9,13 @@ import gymnasium as gym
 
 from goalladder.envs.wrappers import TaskWrapper, check_frame_size
 
+Progress = Literal["distance", "shaped"]
+"""What a task's ground-truth ``progress`` measures: distance, minus the task's own distance
+to success; shaped (Metaworld only), the task's dense reward of the state, which also pays
+the gripper for nearing the object (metaworld_tasks.py)."""
+PROGRESS_KINDS: tuple[Progress, ...] = ("distance", "shaped")
+SHAPED_PROGRESS_SCALE = 10.0  # Metaworld's dense rewards lie in [0, 10]
+
 
 @dataclass(frozen=True)
 class EnvSpec:
@@ -31,6 +38,10 @@ class EnvSpec:
         peers report it) and MountainCar (the flag ends it), the last state for CartPole,
         whose start state is already upright."""
         return "max" if self.suite == "metaworld" or self.name == "mountaincar" else "last"
+
+    def progress_scale_of(self, progress: Progress) -> float:
+        """The span of ``progress`` of this kind (the simulated teacher's unit)."""
+        return SHAPED_PROGRESS_SCALE if progress == "shaped" else self.progress_scale
 
 
 def _metaworld(
@@ -130,6 +141,7 @@ def make_env(
     randomize_layout: bool = False,
     start_noise: float = 0.0,
     fast_render: bool | None = None,
+    progress: Progress = "distance",
 ) -> gym.Env:
     """Build a task as a gymnasium env: float32 state observations, actions in [-1, 1],
     `render()` giving a (frame_size, frame_size, 3) uint8 upright frame, and `info` with
@@ -138,12 +150,17 @@ def make_env(
 
     `camera`, `randomize_layout`, `start_noise` and `fast_render` apply to the Metaworld tasks
     only (see `goalladder.envs.metaworld_tasks`); the classic tasks draw their own frames.
+    `progress` is what `info["progress"]` measures (`Progress`); "shaped" is Metaworld's.
     The task's `EnvSpec` is the wrapper attribute `task` (`env.get_wrapper_attr("task")`).
     """
     spec = get_spec(name)
     check_frame_size(frame_size)
     core: gym.Env
+    if progress not in PROGRESS_KINDS:
+        raise ValueError(f"progress must be one of {', '.join(PROGRESS_KINDS)}, got {progress!r}")
     if spec.suite == "gym":
+        if progress != "distance":
+            raise ValueError(f"progress {progress!r} applies to the Metaworld tasks only")
         from goalladder.envs import classic
 
         core = classic.make_classic(name, seed=seed, frame_size=frame_size)
@@ -159,5 +176,6 @@ def make_env(
             randomize_layout=randomize_layout,
             start_noise=start_noise,
             fast_render=fast_render,
+            progress=progress,
         )
     return gym.wrappers.TimeLimit(TaskWrapper(core, spec), spec.max_episode_steps)
