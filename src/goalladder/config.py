@@ -16,6 +16,7 @@ from typing import Any, Literal, TypeVar
 from goalladder.baselines.configs import RLVLMFConfig, VLMRMConfig
 from goalladder.baselines.fixed_goal import FixedGoalConfig
 from goalladder.baselines.roboclip import RoboCLIPConfig
+from goalladder.envs.registry import Progress
 from goalladder.errors import ConfigError
 from goalladder.judges.config import JudgeConfig
 from goalladder.rl.sac_config import SACConfig
@@ -45,11 +46,13 @@ class EnvConfig:
     """Metaworld: each episode starts with the hand drawn uniformly within this many metres
     (per axis) of its rest position, so that evaluation episodes differ; 0: Metaworld's
     fixed start, where a deterministic policy's evaluation episodes are all one episode."""
-    progress: Literal["distance", "shaped"] = "distance"
+    progress: Progress = "distance"
     """Ground truth the simulated teacher answers from (and diagnostics report): distance,
     minus the object's distance to its goal; shaped (Metaworld only, beyond the paper), the
     task's dense reward of the state, which also grows as the gripper nears the object
-    before the object moves, as B-Pref's teachers read a task's true reward."""
+    before the object moves, as B-Pref's teachers read a task's true reward. Measured
+    (benchmarks/README.md, drawer-open seed 0, 100k): with shaped the ladder climbed to the
+    gripper at the handle, which distance cannot rank, but success stayed 0.0 throughout."""
     fast_render: bool | None = None
     """No shadows, reflections or multisampling; None: on when there is no GPU."""
 

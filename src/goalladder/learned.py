@@ -72,8 +72,7 @@ def learned_config(config: Mapping[str, Any]) -> dict[str, Any]:
         from goalladder.envs.registry import ENV_SPECS
 
         spec = ENV_SPECS.get(str(fields.get("env.name")))
-        progress = fields.get("env.progress", "distance")
-        scale = None if spec is None else spec.progress_scale_of(progress)
+        scale = None if spec is None else spec.progress_scale_of(fields["env.progress"])
         fields["judge.teacher.progress_scale"] = scale
     return {name: value for name, value in fields.items() if name not in IGNORED}
 

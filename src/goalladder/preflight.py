@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from goalladder.config import TrainConfig
-from goalladder.envs.registry import ENV_SPECS, PROGRESS_KINDS
+from goalladder.envs.registry import ENV_SPECS
 from goalladder.envs.wrappers import check_frame_size
 from goalladder.errors import ConfigError
 from goalladder.learned import changed_settings
@@ -49,11 +49,10 @@ def validate(cfg: TrainConfig) -> None:
     if not 0.0 <= cfg.env.start_noise <= 0.2:
         noise = cfg.env.start_noise
         raise ConfigError(f"--env.start-noise must be in [0, 0.2] metres, got {noise}")
-    if cfg.env.progress not in PROGRESS_KINDS:
-        kinds = ", ".join(PROGRESS_KINDS)
-        raise ConfigError(f"--env.progress must be one of {kinds}, got {cfg.env.progress!r}")
-    if cfg.env.progress != "distance" and ENV_SPECS[cfg.env.name].suite != "metaworld":
-        raise ConfigError(f"--env.progress {cfg.env.progress} applies to the Metaworld tasks only")
+    try:
+        ENV_SPECS[cfg.env.name].check_progress(cfg.env.progress)
+    except ValueError as error:
+        raise ConfigError(f"--env.{error}") from None
     positive = {
         "steps": cfg.steps,
         "eval-every": cfg.eval_every,

@@ -39,6 +39,14 @@ class EnvSpec:
         whose start state is already upright."""
         return "max" if self.suite == "metaworld" or self.name == "mountaincar" else "last"
 
+    def check_progress(self, progress: str) -> None:
+        """Raise ValueError unless this task can measure ``progress`` of that kind."""
+        if progress not in PROGRESS_KINDS:
+            kinds = ", ".join(PROGRESS_KINDS)
+            raise ValueError(f"progress must be one of {kinds}, got {progress!r}")
+        if progress != "distance" and self.suite != "metaworld":
+            raise ValueError(f"progress {progress} applies to the Metaworld tasks only")
+
     def progress_scale_of(self, progress: Progress) -> float:
         """The span of ``progress`` of this kind (the simulated teacher's unit)."""
         return SHAPED_PROGRESS_SCALE if progress == "shaped" else self.progress_scale
@@ -156,11 +164,8 @@ def make_env(
     spec = get_spec(name)
     check_frame_size(frame_size)
     core: gym.Env
-    if progress not in PROGRESS_KINDS:
-        raise ValueError(f"progress must be one of {', '.join(PROGRESS_KINDS)}, got {progress!r}")
+    spec.check_progress(progress)
     if spec.suite == "gym":
-        if progress != "distance":
-            raise ValueError(f"progress {progress!r} applies to the Metaworld tasks only")
         from goalladder.envs import classic
 
         core = classic.make_classic(name, seed=seed, frame_size=frame_size)
