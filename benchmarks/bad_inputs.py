@@ -155,6 +155,11 @@ CASES = [
     ),
     Case("calibrate: unknown env", ["calibrate", "--env", "nope", "--judge", "gemini"], "env"),
     Case(
+        "calibrate: shaped progress on a classic task",
+        ["calibrate", "--env", "cartpole", "--progress", "shaped"],
+        "Metaworld tasks only",
+    ),
+    Case(
         "calibrate: missing API key",
         ["calibrate", "--env", "cartpole", "--judge", "gemini"],
         "no API key",

@@ -79,6 +79,19 @@ def test_calibration_frames_span_the_progress_range() -> None:
     assert progress.max() > -2.0 and progress.min() < -20.0  # upright and fallen poles
 
 
+def test_calibration_frames_can_be_ordered_by_shaped_progress() -> None:
+    """--progress shaped: the pairs are ordered by Metaworld's dense reward (in [0, 10]),
+    which rises as the expert's gripper nears the handle while the drawer has not moved."""
+    kwargs = {"seed": 0, "frame_size": 32, "per_episode": 8, "max_steps": 24}
+    shaped = collect_observations("drawer-open", progress="shaped", **kwargs)
+    distance = collect_observations("drawer-open", **kwargs)
+    expert_shaped = np.array([o.progress for o in shaped[:8]])
+    expert_distance = np.array([o.progress for o in distance[:8]])
+    assert 0.0 <= expert_shaped.min() and expert_shaped.max() <= 10.0
+    assert expert_shaped[-1] > expert_shaped[0] + 0.2
+    assert np.ptp(expert_distance) < 0.01  # the drawer has not moved yet
+
+
 @pytest.fixture
 def pixel_server() -> Iterator[PixelRuleServer]:
     server = PixelRuleServer("cartpole").start()

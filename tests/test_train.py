@@ -47,6 +47,7 @@ def test_bad_input_is_one_line_and_exit_2_writing_nothing(tmp_path):
         ["eval", "/no/such/run"],
         ["eval", ".", "--episodes", "0"],
         ["calibrate", "--env", "nope"],
+        ["calibrate", "--env", "mountaincar", "--progress", "shaped"],
     ],
 )
 def test_bad_input_is_answered_before_torch_or_an_environment_loads(args, monkeypatch):

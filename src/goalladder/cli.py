@@ -26,6 +26,7 @@ from typing import Any, Literal, NoReturn, TypeVar
 import tyro
 
 from goalladder.config import TrainConfig, read_run_config
+from goalladder.envs.registry import Progress
 from goalladder.errors import ConfigError
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.errors import JudgeSetupError
@@ -242,6 +243,10 @@ class CalibrateConfig:
     """Pairs of frames with a known progress order (each asked in both orders)."""
     seed: int = 0
     frame_size: int = 64
+    progress: Progress = "distance"
+    """The ground truth the pairs are ordered by: distance (the task's own), or shaped
+    (Metaworld only: the task's dense reward, which also pays the gripper for nearing the
+    object); the simulated teacher answers from the same."""
     instruction: str | None = None
     out: Path | None = None
     """Folder for calibration.json (default: runs/calibrate/<env>/<judge>)."""
@@ -258,6 +263,10 @@ def cmd_calibrate(argv: list[str]) -> int:
     args = parse_dataclass(CalibrateConfig, CalibrateConfig(), argv, "goalladder calibrate")
     if args.env not in ENV_SPECS:
         fail(f"unknown env {args.env!r}; choose one of: {', '.join(ENV_SPECS)}")
+    try:
+        ENV_SPECS[args.env].check_progress(args.progress)
+    except ValueError as error:
+        fail(f"--{error}")
     require_positive("--pairs", args.pairs)
     instruction = (
         args.instruction if args.instruction is not None else ENV_SPECS[args.env].instruction
@@ -273,7 +282,7 @@ def cmd_calibrate(argv: list[str]) -> int:
     except OSError as error:
         fail(f"cannot write {out}: {error.strerror}")
     if args.judge.teacher.progress_scale is None:
-        args.judge.teacher.progress_scale = ENV_SPECS[args.env].progress_scale
+        args.judge.teacher.progress_scale = ENV_SPECS[args.env].progress_scale_of(args.progress)
     pool = build_judge_pool(args.judge, run_dir=out, seed=args.seed)
     try:
         report = run_calibration(
@@ -283,6 +292,7 @@ def cmd_calibrate(argv: list[str]) -> int:
             pairs=args.pairs,
             seed=args.seed,
             frame_size=args.frame_size,
+            progress=args.progress,
             out_dir=out,
         )
     finally:

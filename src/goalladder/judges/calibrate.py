@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from goalladder.envs.registry import Progress
 from goalladder.judges.base import Answer, Observation, Query, Verdict
 from goalladder.judges.pool import JudgePool
 from goalladder.judges.wrappers import provider_queries
@@ -128,12 +129,18 @@ def _pct(value: float) -> str:
 
 
 def collect_observations(
-    env_name: str, *, seed: int, frame_size: int, per_episode: int = 20, max_steps: int = 200
+    env_name: str,
+    *,
+    seed: int,
+    frame_size: int,
+    progress: Progress = "distance",
+    per_episode: int = 20,
+    max_steps: int = 200,
 ) -> list[Observation]:
     """Frames with their progress from expert, random and half-random episodes."""
     from goalladder.envs import expert_policy, make_env
 
-    env = make_env(env_name, seed=seed, frame_size=frame_size)
+    env = make_env(env_name, seed=seed, frame_size=frame_size, progress=progress)
     expert = expert_policy(env)
     rng = np.random.default_rng(seed)
 
@@ -185,10 +192,14 @@ def run_calibration(
     pairs: int = 50,
     seed: int = 0,
     frame_size: int = 64,
+    progress: Progress = "distance",
     out_dir: Path | None = None,
 ) -> CalibrationReport:
-    """Ask ``pool``'s judge about ``pairs`` frame pairs of ``env_name`` in both orders."""
-    observations = collect_observations(env_name, seed=seed, frame_size=frame_size)
+    """Ask ``pool``'s judge about ``pairs`` frame pairs of ``env_name`` in both orders,
+    the pairs ordered by ground-truth ``progress`` of that kind."""
+    observations = collect_observations(
+        env_name, seed=seed, frame_size=frame_size, progress=progress
+    )
     progress = np.array([obs.progress for obs in observations])
     min_gap = DEFAULT_MIN_GAP_FRACTION * float(progress.max() - progress.min())
     rng = np.random.default_rng(seed)
