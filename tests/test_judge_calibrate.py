@@ -87,7 +87,7 @@ def test_calibration_frames_can_be_ordered_by_shaped_progress() -> None:
     distance = collect_observations("drawer-open", **kwargs)
     expert_shaped = np.array([o.progress for o in shaped[:8]])
     expert_distance = np.array([o.progress for o in distance[:8]])
-    assert 0.0 <= expert_shaped.min() and expert_shaped.max() <= 10.0
+    assert expert_shaped.min() >= 0.0 and expert_shaped.max() <= 10.0
     assert expert_shaped[-1] > expert_shaped[0] + 0.2
     assert np.ptp(expert_distance) < 0.01  # the drawer has not moved yet
 
