@@ -200,11 +200,11 @@ def run_calibration(
     observations = collect_observations(
         env_name, seed=seed, frame_size=frame_size, progress=progress
     )
-    progress = np.array([obs.progress for obs in observations])
-    min_gap = DEFAULT_MIN_GAP_FRACTION * float(progress.max() - progress.min())
+    measured = np.array([obs.progress for obs in observations])
+    min_gap = DEFAULT_MIN_GAP_FRACTION * float(measured.max() - measured.min())
     rng = np.random.default_rng(seed)
     tags = []
-    for index, (i, j) in enumerate(sample_pairs(progress, pairs, min_gap, rng)):
+    for index, (i, j) in enumerate(sample_pairs(measured, pairs, min_gap, rng)):
         a, b = observations[i], observations[j]
         for order, query in enumerate((Query(a, b, instruction), Query(b, a, instruction))):
             tags.append(("calibration", index, order))
