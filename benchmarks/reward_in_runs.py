@@ -171,6 +171,9 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
                 steps, values = zip(*points, strict=True)
                 ax.plot(steps, values, color=colours[row["task"]], lw=1, alpha=0.8)
     axes[0].set_yscale("symlog", linthresh=1e-3)
+    # From zero to above the highest mean, so a near-constant mean (rank) reads as flat.
+    means = [v for row in rows for _, v in row["curves"]["reward/mean"]]
+    axes[0].set_ylim(0.0, 2.0 * max(means, default=1e-3))
     axes[0].set_title("stored reward, mean over the replay", fontsize=9)
     axes[1].set_title("its correlation with true progress", fontsize=9)
     for ax in axes:
