@@ -52,7 +52,8 @@ class EnvConfig:
     task's dense reward of the state, which also grows as the gripper nears the object
     before the object moves, as B-Pref's teachers read a task's true reward. Measured
     (benchmarks/README.md, drawer-open seed 0, 100k): with shaped the ladder climbed to the
-    gripper at the handle, which distance cannot rank, but success stayed 0.0 throughout."""
+    gripper at the handle, which distance cannot rank, but success stayed 0.0 throughout
+    (with rank normalisation as well, where the policy followed it to the handle)."""
     fast_render: bool | None = None
     """No shadows, reflections or multisampling; None: on when there is no GPU."""
 
