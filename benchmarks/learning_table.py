@@ -11,6 +11,10 @@ success; the run's wall time. Writes results/learning_table.md and learning_task
 panel per task: mean success with a 95% bootstrap band over seeds). ``--readme FILE`` also
 puts the table in FILE between the lines ``<!-- learning_table -->`` and
 ``<!-- /learning_table -->``, so the copy there cannot go stale.
+
+Only rows that record their resolved config and commit are counted: older rows without them
+(runs from before the layouts were randomised, some sharing a label with today's runs)
+cannot be rerun exactly, so the table leaves them out and says how many it left.
 """
 
 from __future__ import annotations
@@ -54,6 +58,11 @@ def method_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def rerunnable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows that say how to rerun them: their resolved config and commit."""
+    return [r for r in rows if "config" in r and "commit" in r]
+
+
 def fmt(value: float | None, spec: str, unit: str = "") -> str:
     return "-" if value is None else format(value, spec) + unit
 
@@ -83,15 +92,16 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     curves: dict[str, dict[str, list[RunCurve]]] = {}
+    left_out: list[str] = []
     for env in args.envs:
         path = args.out / f"learning_{env}.json"
         rows = json.loads(path.read_text()) if path.exists() else []
         for method in args.methods:
             # A run stopped before its first evaluation has nothing to count yet.
-            mine = sorted(
-                (r for r in rows if r["method"] == method and r["eval_curve"]),
-                key=lambda r: r["seed"],
-            )
+            labelled = [r for r in rows if r["method"] == method and r["eval_curve"]]
+            mine = sorted(rerunnable(labelled), key=lambda r: r["seed"])
+            if len(mine) < len(labelled):
+                left_out.append(f"{env}/{method}: {len(labelled) - len(mine)}")
             if not mine:
                 continue
             m = method_row(mine)
@@ -112,6 +122,10 @@ def main() -> None:
                 for r in mine
             ]
     table = "\n".join(lines)
+    if left_out:
+        table += (
+            "\n\nLeft out, as rows without their config and commit: " + ", ".join(left_out) + "."
+        )
     print(table)
     (args.out / f"{args.name}_table.md").write_text(table + "\n")
     if args.readme is not None:
