@@ -114,6 +114,11 @@ CASES = [
         train("--goalladder.target-goals", "11"),
         "cannot exceed --goalladder.buffer-capacity",
     ),
+    Case(
+        "answer metric on fixed goals",
+        train("--method", "fixed-goal", "--goalladder.metric-from-answers"),
+        "needs a judge",
+    ),
     Case("NaN in a config field", train("--goalladder.reward-gamma", "nan"), "reward-gamma"),
     Case("negative query budget", train("--judge.max-queries", "-1"), "max_queries must be"),
     Case("NaN cost budget", train("--judge.max-cost-usd", "nan"), "max_cost_usd must be"),

@@ -109,6 +109,13 @@ class GoalLadderConfig:
     """Goals the target is made of: 1, the top-rated one (paper); k > 1, the consensus of the
     k top-rated goals, each feature weighted by how well it separates them from the replay's
     frames (beyond the paper; method/goal_metric.py)."""
+    metric_from_answers: bool = False
+    """Weigh each feature of the distance to the target by the judge's own answers: the
+    weights under which the winners of the decided comparisons are nearer the target than
+    the losers, refitted at each target update (beyond the paper; method/answer_metric.py).
+    False: equal weights (paper), or the consensus weights of several target goals."""
+    answer_pairs: int = 2000
+    """Decided comparisons the answer metric keeps and learns from (the newest)."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

@@ -114,6 +114,8 @@ def _check_fixed_goal(cfg: TrainConfig) -> None:
     from goalladder.baselines.fixed_goal import check_fixed_goal
 
     check_fixed_goal(cfg.fixed_goal, cfg.goalladder.buffer_capacity)
+    if cfg.goalladder.metric_from_answers:  # its goals are given: no judge, so no answers
+        raise ConfigError("--goalladder.metric-from-answers needs a judge; fixed-goal asks none")
 
 
 def _buffer(capacity: int) -> Callable[[TrainConfig], None]:

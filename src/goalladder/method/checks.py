@@ -22,6 +22,7 @@ def check_goalladder(g: GoalLadderConfig) -> None:
         "goalladder.latent-dim": g.latent_dim,
         "goalladder.relabel-batch-size": g.relabel_batch_size,
         "goalladder.reward-gamma": g.reward_gamma,
+        "goalladder.answer-pairs": g.answer_pairs,
     }
     if g.encoder_frozen_after is not None:
         positive["goalladder.encoder-frozen-after"] = g.encoder_frozen_after

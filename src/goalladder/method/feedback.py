@@ -25,6 +25,7 @@ import numpy as np
 
 from goalladder.judges.base import Observation, Query, Verdict
 from goalladder.judges.pool import JudgePool, Result
+from goalladder.method.answer_metric import AnswerLog
 from goalladder.method.goal_buffer import GoalBuffer
 
 DISCOVERY, RANKING = "discovery", "ranking"
@@ -32,9 +33,17 @@ DISCOVERY, RANKING = "discovery", "ranking"
 
 class FeedbackSession:
     def __init__(
-        self, goals: GoalBuffer, pool: JudgePool, instruction: str, ranking_pairs: int
+        self,
+        goals: GoalBuffer,
+        pool: JudgePool,
+        instruction: str,
+        ranking_pairs: int,
+        answers: AnswerLog | None = None,
     ) -> None:
+        """``answers``: where the frames of each decided comparison are kept, winner first
+        (for a metric learned from them)."""
         self.goals = goals
+        self.answers = answers
         self.pool = pool
         self.instruction = instruction
         self.ranking_pairs = ranking_pairs
@@ -77,6 +86,10 @@ class FeedbackSession:
     def _apply(self, results: list[Result], step: int) -> None:
         for tag, query, answer in sorted(results, key=lambda r: cast(tuple, r[0])[0]):
             _, kind, *uids = cast(tuple, tag)
+            if self.answers is not None and answer.verdict != Verdict.NO_DECISION:
+                first, second = query.first.frame, query.second.frame
+                won_first = answer.verdict == Verdict.FIRST
+                self.answers.add(*((first, second) if won_first else (second, first)))
             if kind == DISCOVERY:
                 seen = query.second
                 added = self.goals.discovery_outcome(

@@ -15,6 +15,8 @@ the 64 px VAE latent to follow the robot arm far more than the task's object:
   arm happens to be) counts little; what they share and ordinary frames lack (the open
   drawer, the pressed button) counts most. Nothing here reads ground truth: the goals are
   the judge's, the replay is the agent's. With k = 1 it is the paper's plain distance.
+- ``GoalMetric.weigh_by_answers``: weights learned from the judge's decided comparisons
+  instead (method/answer_metric.py).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from goalladder.method.answer_metric import fit_answer_weights
 from goalladder.method.latent_reward import latent_distances
 from goalladder.method.vae import FrameBatch
 
@@ -69,6 +72,13 @@ class GoalMetric:
         weights = (center - replay_features.mean(dim=0)).pow(2) / (spread + self.eps)
         self.center = center
         self.weights = weights / weights.mean().clamp_min(1e-12)  # mean 1: readable scale
+
+    def weigh_by_answers(self, winners: torch.Tensor, losers: torch.Tensor) -> None:
+        """Replace the weights with those the judge's answers bear out (features of the
+        decided comparisons' winners and losers, (n, F) each; method/answer_metric.py)."""
+        if self.center is None:
+            raise RuntimeError("GoalMetric.fit must be called before weigh_by_answers")
+        self.weights = fit_answer_weights(winners, losers, self.center.to(winners.device))
 
     def distances(self, features: torch.Tensor) -> torch.Tensor:
         """(N,) distances of features (N, F) to the target."""

@@ -26,6 +26,7 @@ from tqdm import tqdm
 from goalladder.config import GoalLadderConfig
 from goalladder.judges.base import Observation
 from goalladder.judges.pool import JudgePool
+from goalladder.method.answer_metric import MIN_PAIRS, AnswerLog
 from goalladder.method.discovery_picks import pick_frames
 from goalladder.method.feedback import FeedbackSession
 from goalladder.method.goal_buffer import Candidate, GoalBuffer
@@ -109,10 +110,13 @@ class GoalLadderReward:
             elo_step=cfg.elo_step,
             no_decision_as_draw=cfg.no_decision_as_draw,
         )
+        self.answers = AnswerLog(cfg.answer_pairs) if cfg.metric_from_answers else None
         self.feedback = (
             None
             if pool is None
-            else FeedbackSession(self.goals, pool, instruction, cfg.queries_per_feedback)
+            else FeedbackSession(
+                self.goals, pool, instruction, cfg.queries_per_feedback, self.answers
+            )
         )
         for goal in fixed_goals:
             self.goals.add(goal.frame, goal.progress, step=0)
@@ -124,6 +128,7 @@ class GoalLadderReward:
         self.relabels = 0
         self._last_vae: dict[str, torch.Tensor] = {}
         self._told_budget_spent = False
+        self._answer_fit: dict[str, float] = {}
 
     def features(self, frames: FrameBatch, encoder: ConvVAE | None = None) -> torch.Tensor:
         """What closeness is measured in: latents through ``encoder`` (default: the reward
@@ -226,9 +231,11 @@ class GoalLadderReward:
             stored_latents = replay.latents[: len(replay)].copy()
             previous_view = GoalMetric(self.cfg.target_goals)
             previous_view.fit(self.features(goal_frames), torch.from_numpy(stored_latents[sample]))
+            self._weigh_by_answers(previous_view)
             if self._refreshes_encoder(step):
                 self.encoder = self.vae.make_frozen_copy()
         self.metric.fit(self.features(goal_frames), self._stored_features(replay, sample))
+        self._weigh_by_answers(self.metric)
         rewards_before = replay.reward[: len(replay), 0].copy()
         start = time.perf_counter()
         distances = self.relabel(replay)
@@ -248,6 +255,33 @@ class GoalLadderReward:
         )
         for observer in self.observers:
             observer.on_target_update(update)
+
+    def _weigh_by_answers(self, metric: GoalMetric) -> None:
+        """With the answer metric and enough decided comparisons: the weights they bear out,
+        in the features of the reward encoder as it stands."""
+        if self.answers is None or self.target is None or len(self.answers) < MIN_PAIRS:
+            return
+        winners, losers = self.answers.frames()
+        # A comparison with the target itself says nothing about the metric around it: the
+        # target is at distance 0 under any weights.
+        target = self.target.frame
+        informative = ~(
+            (winners == target).all(axis=(1, 2, 3)) | (losers == target).all(axis=(1, 2, 3))
+        )
+        winners, losers = winners[informative], losers[informative]
+        if len(winners) < MIN_PAIRS:
+            return
+        winner_features, loser_features = self.features(winners), self.features(losers)
+        equal = metric.distances(loser_features) > metric.distances(winner_features)
+        metric.weigh_by_answers(winner_features, loser_features)
+        learned = metric.distances(loser_features) > metric.distances(winner_features)
+        assert metric.weights is not None
+        self._answer_fit = {  # how often the target is nearer each answer's winner
+            "answers/pairs": float(len(winners)),
+            "answers/agree_before": float(equal.float().mean()),
+            "answers/agree": float(learned.float().mean()),
+            "answers/weight_max": float(metric.weights.max()),
+        }
 
     def _stored_features(self, replay: ReplayBuffer, rows: np.ndarray | slice) -> torch.Tensor:
         """Features of stored transitions: a pretrained encoder's are kept in the replay (they
@@ -294,6 +328,7 @@ class GoalLadderReward:
         if self.target is not None:
             out["goals/target_progress"] = self.target.progress
         out.update({f"vae/{k}": float(v) for k, v in self._last_vae.items()})
+        out.update(self._answer_fit)
         for observer in self.observers:
             out.update(observer.metrics())
         return out
@@ -304,6 +339,7 @@ class GoalLadderReward:
             "vae": None if self.vae is None else self.vae.state_dict(),
             "encoder": None if self.encoder is None else self.encoder.state_dict(),
             "metric": self.metric.state_dict(),
+            "answers": None if self.answers is None else self.answers.state_dict(),
             "closeness": self.closeness.state_dict(),
             "target_uid": None if self.target is None else self.target.uid,
             "target": None
@@ -329,6 +365,8 @@ class GoalLadderReward:
             self.vae.load_state_dict(state["vae"])
             self.encoder.load_state_dict(state["encoder"])
         self.metric.load_state_dict(state["metric"])
+        if self.answers is not None and state.get("answers") is not None:
+            self.answers.load_state_dict(state["answers"])
         self.closeness.load_state_dict(state["closeness"])
         if state["target"] is not None:
             t = state["target"]
