@@ -64,6 +64,15 @@ class AnswerLog:
         self.losers = [] if state["losers"] is None else list(state["losers"])
 
 
+def without_target(
+    winners: np.ndarray, losers: np.ndarray, target: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The comparisons that do not involve the target's frame: the target is at distance 0
+    under any weights, so a comparison with it says nothing about the metric around it."""
+    with_target = (winners == target).all(axis=(1, 2, 3)) | (losers == target).all(axis=(1, 2, 3))
+    return winners[~with_target], losers[~with_target]
+
+
 def fit_answer_weights(
     winners: torch.Tensor,
     losers: torch.Tensor,

@@ -26,7 +26,7 @@ from tqdm import tqdm
 from goalladder.config import GoalLadderConfig
 from goalladder.judges.base import Observation
 from goalladder.judges.pool import JudgePool
-from goalladder.method.answer_metric import MIN_PAIRS, AnswerLog
+from goalladder.method.answer_metric import MIN_PAIRS, AnswerLog, without_target
 from goalladder.method.discovery_picks import pick_frames
 from goalladder.method.feedback import FeedbackSession
 from goalladder.method.goal_buffer import Candidate, GoalBuffer
@@ -261,14 +261,7 @@ class GoalLadderReward:
         in the features of the reward encoder as it stands."""
         if self.answers is None or self.target is None or len(self.answers) < MIN_PAIRS:
             return
-        winners, losers = self.answers.frames()
-        # A comparison with the target itself says nothing about the metric around it: the
-        # target is at distance 0 under any weights.
-        target = self.target.frame
-        informative = ~(
-            (winners == target).all(axis=(1, 2, 3)) | (losers == target).all(axis=(1, 2, 3))
-        )
-        winners, losers = winners[informative], losers[informative]
+        winners, losers = without_target(*self.answers.frames(), self.target.frame)
         if len(winners) < MIN_PAIRS:
             return
         winner_features, loser_features = self.features(winners), self.features(losers)
