@@ -33,21 +33,12 @@ from goalladder.api import load_run
 from goalladder.errors import ConfigError
 from goalladder.method.answer_metric import fit_answer_weights, without_target
 from goalladder.method.diagnostics import rank_correlation
+from goalladder.method.goal_metric import PixelFeatures
 from goalladder.method.vae import ConvVAE, encode_mean
 from goalladder.runs import git_commit, to_jsonable, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "answer_metric"
 Features = Callable[[np.ndarray], torch.Tensor]
-
-
-def pooled_pixels(cells: int) -> Features:
-    """Frames (N, S, S, 3) uint8 -> their pixels averaged over a cells x cells grid."""
-
-    def features(frames: np.ndarray) -> torch.Tensor:
-        x = torch.from_numpy(np.asarray(frames)).float().div(255.0).permute(0, 3, 1, 2)
-        return torch.nn.functional.adaptive_avg_pool2d(x, cells).reshape(len(x), -1)
-
-    return features
 
 
 def weighted_distances(
@@ -108,8 +99,8 @@ def run_rows(run_dir: Path, priors: list[float], frames_seen: int) -> list[dict[
     rows_seen = np.sort(np.random.default_rng(0).choice(n, min(n, frames_seen), replace=False))
     seen = np.asarray(stored[rows_seen])
     progress = np.asarray(replay["progress"][:n], dtype=np.float64).ravel()[rows_seen]
-    feature_sets: dict[str, Features] = {"pixels 8x8": pooled_pixels(8)}
-    feature_sets["pixels 16x16"] = pooled_pixels(16)
+    feature_sets: dict[str, Features] = {"pixels 8x8": PixelFeatures(cells=8)}
+    feature_sets["pixels 16x16"] = PixelFeatures(cells=16)
     if source.get("encoder") is not None:
         g = cfg.goalladder
         encoder = ConvVAE(frame_size=side, latent_dim=g.latent_dim)

@@ -119,6 +119,11 @@ CASES = [
         train("--method", "fixed-goal", "--goalladder.metric-from-answers"),
         "needs a judge",
     ),
+    Case(
+        "pixel cells with the VAE",
+        train("--goalladder.pixel-cells", "16"),
+        "needs --goalladder.reward-encoder pixels",
+    ),
     Case("NaN in a config field", train("--goalladder.reward-gamma", "nan"), "reward-gamma"),
     Case("negative query budget", train("--judge.max-queries", "-1"), "max_queries must be"),
     Case("NaN cost budget", train("--judge.max-cost-usd", "nan"), "max_cost_usd must be"),

@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 from benchmark_scripts import load_benchmark
 
+from goalladder.method.goal_metric import PixelFeatures
+
 
 def frames_with_an_object_and_an_arm(n: int, rng: np.random.Generator):
     """16 px frames: the top-left 4x4 block's brightness is the task's progress (the object),
@@ -28,7 +30,7 @@ def test_learned_weights_beat_equal_ones_where_one_region_decides():
     module = load_benchmark("answer_metric")
     winners[:5], losers[5:10] = target[0], target[0]  # comparisons with the target: left out
     rows = module.answer_figures(
-        winners, losers, target[0], seen, progress, module.pooled_pixels(4), [0.01]
+        winners, losers, target[0], seen, progress, PixelFeatures(cells=4), [0.01]
     )
     equal, learned = rows
     assert equal["weights"] == "equal" and learned["weights"] == "prior 0.01"

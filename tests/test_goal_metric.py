@@ -74,3 +74,14 @@ def test_pixel_features_are_the_frame_in_unit_range():
     features = PixelFeatures()(frames)
     assert features.shape == (2, 48) and features.dtype == torch.float32
     assert features[1, 2] == 1.0 and features.sum() == 1.0
+
+
+def test_pixel_cells_are_the_means_of_the_frame_over_a_grid():
+    frames = np.zeros((1, 4, 4, 3), dtype=np.uint8)
+    frames[0, :2, :2, 0] = 255  # the top-left cell's red, fully on
+    frames[0, 3, 3, 1] = 255  # one pixel of the bottom-right cell's green
+    features = PixelFeatures(cells=2)(frames)
+    assert features.shape == (1, 12)  # channel-major: 3 channels x 2 x 2 cells
+    np.testing.assert_allclose(features[0].numpy(), [1, 0, 0, 0, 0, 0, 0, 0.25, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="cells"):
+        PixelFeatures(cells=0)

@@ -102,6 +102,9 @@ class GoalLadderConfig:
     pixels (beyond the paper; no VAE is trained, method/goal_metric.py); or a pretrained
     image encoder, CLIP or DINOv2 (the paper's encoder ablation; weights from
     --goalladder.encoder-weights)."""
+    pixel_cells: int | None = None
+    """With the pixels reward encoder: the frame's pixels averaged over a cells x cells grid
+    (beyond the paper; 16 at 64 px: 4x4-pixel cells); None: every pixel."""
     encoder_weights: Path | None = None
     """Local weights of the clip / dinov2 reward encoder (a Hugging Face save_pretrained
     directory); None: $GOALLADDER_CLIP_WEIGHTS or $GOALLADDER_DINOV2_WEIGHTS."""

@@ -24,6 +24,10 @@ def check_goalladder(g: GoalLadderConfig) -> None:
         "goalladder.reward-gamma": g.reward_gamma,
         "goalladder.answer-pairs": g.answer_pairs,
     }
+    if g.pixel_cells is not None:
+        positive["goalladder.pixel-cells"] = g.pixel_cells
+        if g.reward_encoder != "pixels":
+            raise ConfigError("--goalladder.pixel-cells needs --goalladder.reward-encoder pixels")
     if g.encoder_frozen_after is not None:
         positive["goalladder.encoder-frozen-after"] = g.encoder_frozen_after
     for name, value in positive.items():

@@ -4,7 +4,8 @@ The paper measures the Euclidean distance from a frame's VAE latent to the top-r
 Two options beyond it, chosen with the reward probe (benchmarks/reward_probe.py), which found
 the 64 px VAE latent to follow the robot arm far more than the task's object:
 
-- ``PixelFeatures``: the frame's own pixels in [0, 1] (no VAE to train).
+- ``PixelFeatures``: the frame's own pixels in [0, 1] (no VAE to train), or their means
+  over a coarse grid of cells.
 - ``GoalMetric(goals=k)`` with k > 1: the target is the consensus of the k top-rated goals.
   Its centre is their mean, and each feature is weighted by how well it separates them from
   the replay's frames, a Fisher ratio:
@@ -32,14 +33,21 @@ from goalladder.method.vae import FrameBatch
 
 
 class PixelFeatures:
-    """Frames (N, H, W, 3) uint8 -> their pixels as (N, 3 H W) float32 in [0, 1]."""
+    """Frames (N, H, W, 3) uint8 -> their pixels in [0, 1], flat: every pixel (N, 3 H W), or
+    with ``cells`` the pixels averaged over a cells x cells grid (N, 3 cells^2)."""
 
-    def __init__(self, device: torch.device | str = "cpu") -> None:
+    def __init__(self, device: torch.device | str = "cpu", cells: int | None = None) -> None:
+        if cells is not None and cells < 1:
+            raise ValueError(f"cells must be at least 1, got {cells}")
         self.device = torch.device(device)
+        self.cells = cells
 
     def __call__(self, frames: FrameBatch) -> torch.Tensor:
         x = torch.as_tensor(np.asarray(frames)).to(self.device)
-        return x.reshape(len(x), -1).float().div_(255.0)
+        if self.cells is None:
+            return x.reshape(len(x), -1).float().div_(255.0)
+        x = x.permute(0, 3, 1, 2).float().div_(255.0)
+        return torch.nn.functional.adaptive_avg_pool2d(x, self.cells).reshape(len(x), -1)
 
 
 class GoalMetric:

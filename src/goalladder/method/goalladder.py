@@ -98,7 +98,7 @@ class GoalLadderReward:
             self.latent_dim = int(self.pretrained.feature_dim)
         else:
             self.latent_dim = 0
-        self._pixels = PixelFeatures(device)
+        self._pixels = PixelFeatures(device, cfg.pixel_cells)
         self.metric = GoalMetric(cfg.target_goals)
         self.goals = GoalBuffer(
             capacity=cfg.buffer_capacity,
