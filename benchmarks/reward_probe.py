@@ -20,9 +20,12 @@ the arm anywhere; ``--goalladder.target-goals k`` draws k) it scores:
   reward that pays less for that than for idling away from it (c < 0.5) teaches it to stay
   away, whatever (b) says;
 
-and the same three for the plain pixel distance, as a reference. One row per task, printed as
-a table, merged into benchmarks/results/reward_probe.json under the tag with the resolved
-method config and the commit. Extra arguments after ``--`` are `goalladder train` flags:
+and the same three for the plain pixel distance, as a reference. With
+``--goalladder.metric-from-answers`` the metric's weights are learned, per target, from
+``--answers`` random pairs of the set's frames as the run's simulated teacher judges them.
+One row per task, printed as a table, merged into benchmarks/results/reward_probe.json under
+the tag with the resolved method config and the commit. Extra arguments after ``--`` are
+`goalladder train` flags:
 
     python benchmarks/reward_probe.py                                  # the cpu preset
     python benchmarks/reward_probe.py --tag pixels-k5 -- \
@@ -34,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +48,10 @@ from goalladder.cli import train_config_from_argv
 from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS, expert_policy, make_env
 from goalladder.evaluation import render_frame
+from goalladder.judges.base import Observation, Query, Verdict
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.factory import build_judge_pool
+from goalladder.judges.simulated import SimulatedTeacher
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.goalladder import GoalLadderReward
 from goalladder.method.latent_reward import latent_distances
@@ -144,6 +150,27 @@ def auc(positive: np.ndarray, negative: np.ndarray, rng: Any, most: int = 2000) 
     return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
 
 
+def judged_pairs(
+    teacher: SimulatedTeacher, data: dict[str, np.ndarray], pairs: int, exclude: int, rng: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the winners and losers of ``pairs`` random pairs of the set's frames, as the
+    run's teacher decides them (undecided pairs dropped; none with the target ``exclude``)."""
+    candidates = np.flatnonzero(np.arange(len(data["progress"])) != exclude)
+    first, second = rng.choice(candidates, (2, pairs))
+    winners, losers = [], []
+    for i, j in zip(first, second, strict=True):
+        query = Query(
+            first=Observation(frame=data["frames"][i], progress=float(data["progress"][i])),
+            second=Observation(frame=data["frames"][j], progress=float(data["progress"][j])),
+            instruction="",
+        )
+        verdict = teacher.judge(query).verdict
+        if verdict != Verdict.NO_DECISION:
+            winners.append(i if verdict == Verdict.FIRST else j)
+            losers.append(j if verdict == Verdict.FIRST else i)
+    return np.asarray(winners, dtype=np.int64), np.asarray(losers, dtype=np.int64)
+
+
 def reward_model(cfg: TrainConfig, data: dict[str, np.ndarray], env_steps: int, seed: int) -> Any:
     """GoalLadder's reward source of ``cfg``, its VAE (if any) trained on the set as a run
     trains it over ``env_steps`` (a batch every ``vae_update_every`` steps), then refreshed."""
@@ -185,12 +212,20 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     done = np.flatnonzero(success)
     tops = np.random.default_rng(args.seed + 1).choice(done, args.goals, replace=False)
     rng = np.random.default_rng(args.seed + 2)
-    reward, pixel = [], []
+    teacher = None
+    if cfg.goalladder.metric_from_answers:
+        scale = cfg.judge.teacher.progress_scale or ENV_SPECS[cfg.env.name].progress_scale
+        teacher = SimulatedTeacher(replace(cfg.judge.teacher, progress_scale=scale), args.seed)
+    reward, pixel, pairs_decided = [], [], []
     for top in tops:
         others = rng.choice(done[done != top], cfg.goalladder.target_goals - 1, replace=False)
         goals = np.concatenate([[top], others])
         metric = GoalMetric(cfg.goalladder.target_goals)
         metric.fit(features[goals], features[rng.choice(len(success), 2000, replace=False)])
+        if teacher is not None:
+            winners, losers = judged_pairs(teacher, data, args.answers, exclude=top, rng=rng)
+            pairs_decided.append(len(winners))
+            metric.weigh_by_answers(features[winners], features[losers])
         reward.append(score(metric.distances(features).numpy(), data, goals[0], min_gap, rng))
         plain = latent_distances(pixels, pixels[goals[0]]).numpy()
         pixel.append(score(plain, data, goals[0], min_gap, rng))
@@ -201,6 +236,7 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
         "pixels_progress_corr": float(np.nanmean([r[0] for r in pixel])),
         "pixels_object_sensitivity": float(np.nanmean([r[1] for r in pixel])),
         "pixels_done_at_object_over_idle": float(np.nanmean([r[2] for r in pixel])),
+        "answers_decided": float(np.mean(pairs_decided)) if pairs_decided else None,
         "env_steps": args.env_steps,
         "vae_steps": 0 if source.vae is None else source.vae.steps,
         "frames": len(success),
@@ -222,6 +258,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--length", type=int, default=200)
     parser.add_argument("--goals", type=int, default=100, help="targets scored per task")
+    parser.add_argument(
+        "--answers",
+        type=int,
+        default=500,
+        help="pairs the teacher judges per target when the metric learns from answers",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--tag", default="preset")
