@@ -84,7 +84,7 @@ def test_goalladder_learns_the_metric_from_its_judges_answers_and_resumes_it(row
 
     resumed = make_source(metric_from_answers=True, answer_pairs=500)
     resumed.load_state_dict(source.state_dict())
-    assert len(resumed.answers) == len(source.answers)
+    assert len(resumed.answers) == len(source.answers) and resumed.metrics() == figures
     torch.testing.assert_close(resumed.metric.weights, weights)
     source.update_target(step=210, replay=replay)  # refitted from the same answers
     resumed.update_target(step=210, replay=replay)

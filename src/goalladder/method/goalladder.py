@@ -333,6 +333,7 @@ class GoalLadderReward:
             "encoder": None if self.encoder is None else self.encoder.state_dict(),
             "metric": self.metric.state_dict(),
             "answers": None if self.answers is None else self.answers.state_dict(),
+            "answer_fit": self._answer_fit,  # as logged
             "closeness": self.closeness.state_dict(),
             "target_uid": None if self.target is None else self.target.uid,
             "target": None
@@ -360,6 +361,7 @@ class GoalLadderReward:
         self.metric.load_state_dict(state["metric"])
         if self.answers is not None and state.get("answers") is not None:
             self.answers.load_state_dict(state["answers"])
+        self._answer_fit = dict(state.get("answer_fit", {}))
         self.closeness.load_state_dict(state["closeness"])
         if state["target"] is not None:
             t = state["target"]
