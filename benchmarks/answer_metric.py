@@ -33,18 +33,12 @@ from goalladder.api import load_run
 from goalladder.errors import ConfigError
 from goalladder.method.answer_metric import fit_answer_weights, without_target
 from goalladder.method.diagnostics import rank_correlation
-from goalladder.method.goal_metric import PixelFeatures
+from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.vae import ConvVAE, encode_mean
 from goalladder.runs import git_commit, to_jsonable, write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "answer_metric"
 Features = Callable[[np.ndarray], torch.Tensor]
-
-
-def weighted_distances(
-    features: torch.Tensor, center: torch.Tensor, weights: torch.Tensor
-) -> torch.Tensor:
-    return ((features - center).pow(2) * weights).sum(dim=1).sqrt()
 
 
 def answer_figures(
@@ -66,15 +60,13 @@ def answer_figures(
     fs, truth = features(seen), torch.from_numpy(np.asarray(progress, dtype=np.float64))
     rows = []
     for prior in [None, *priors]:
-        weights = (
-            torch.ones_like(center)
-            if prior is None
-            else fit_answer_weights(fw[fit], fl[fit], center, prior=prior)
-        )
-        nearer = weighted_distances(fl[held], center, weights) > weighted_distances(
-            fw[held], center, weights
-        )
-        closeness = -weighted_distances(fs, center, weights).double()
+        metric = GoalMetric(1)
+        metric.fit(center[None], None)
+        if prior is not None:
+            metric.weights = fit_answer_weights(fw[fit], fl[fit], center, prior=prior)
+        weights = torch.ones_like(center) if metric.weights is None else metric.weights
+        nearer = metric.distances(fl[held]) > metric.distances(fw[held])
+        closeness = -metric.distances(fs).double()
         rows.append(
             {
                 "weights": "equal" if prior is None else f"prior {prior:g}",

@@ -69,7 +69,7 @@ def rows():
 
 
 def test_goalladder_learns_the_metric_from_its_judges_answers_and_resumes_it(rows):
-    source = make_source(metric_from_answers=True, answer_pairs=500)
+    source = make_source(metric_from_answers=True)
     replay = filled_replay(source, rows, capacity=120)
     source.on_episode_end(replay, np.arange(60, 120))
     for step in range(10, 200, 10):  # feedback every 10 steps, a target every 30
@@ -82,7 +82,7 @@ def test_goalladder_learns_the_metric_from_its_judges_answers_and_resumes_it(row
     assert weights is not None and weights.mean().item() == pytest.approx(1.0, rel=1e-4)
     assert not torch.allclose(weights, torch.ones_like(weights))
 
-    resumed = make_source(metric_from_answers=True, answer_pairs=500)
+    resumed = make_source(metric_from_answers=True)
     resumed.load_state_dict(source.state_dict())
     assert len(resumed.answers) == len(source.answers) and resumed.metrics() == figures
     torch.testing.assert_close(resumed.metric.weights, weights)

@@ -44,7 +44,6 @@ def test_bad_input_is_one_line_and_exit_2_writing_nothing(tmp_path):
         ["train", "--env", "cartpole", "--judge", "gemini"],
         ["train", "--env", "cartpole", "--method", "rl-vlm-f", "--rl-vlm-f.ensemble", "0"],
         ["train", "--env", "cartpole", "--env.progress", "shaped"],
-        ["train", "--env", "cartpole", "--goalladder.answer-pairs", "0"],
         ["train", "--env", "cartpole", "--goalladder.pixel-cells", "16"],
         ["eval", "/no/such/run"],
         ["eval", ".", "--episodes", "0"],

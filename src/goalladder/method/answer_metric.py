@@ -20,6 +20,7 @@ truth: the answers are the judge's, the frames the agent's.
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -33,11 +34,16 @@ class AnswerLog:
     """The frames of the judge's decided comparisons, winner and loser, newest ``capacity``."""
 
     def __init__(self, capacity: int = 2000) -> None:
+        """``capacity``: about the decided comparisons of a 100k-step Metaworld run."""
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1, got {capacity}")
-        self.capacity = capacity
-        self.winners: list[np.ndarray] = []
-        self.losers: list[np.ndarray] = []
+        self.winners: deque[np.ndarray] = deque(maxlen=capacity)
+        self.losers: deque[np.ndarray] = deque(maxlen=capacity)
+
+    @property
+    def capacity(self) -> int:
+        assert self.winners.maxlen is not None
+        return self.winners.maxlen
 
     def __len__(self) -> int:
         return len(self.winners)
@@ -47,8 +53,6 @@ class AnswerLog:
             return  # a placeholder frame (answers held by an old checkpoint): nothing to learn
         self.winners.append(np.array(winner, dtype=np.uint8))
         self.losers.append(np.array(loser, dtype=np.uint8))
-        if len(self.winners) > self.capacity:
-            del self.winners[0], self.losers[0]
 
     def frames(self) -> tuple[np.ndarray, np.ndarray]:
         """(n, H, W, 3) winners and losers."""
@@ -59,9 +63,9 @@ class AnswerLog:
         return {"capacity": self.capacity, "winners": winners, "losers": losers}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.capacity = int(state["capacity"])
-        self.winners = [] if state["winners"] is None else list(state["winners"])
-        self.losers = [] if state["losers"] is None else list(state["losers"])
+        capacity = int(state["capacity"])
+        self.winners = deque([] if state["winners"] is None else state["winners"], capacity)
+        self.losers = deque([] if state["losers"] is None else state["losers"], capacity)
 
 
 def without_target(

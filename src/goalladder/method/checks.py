@@ -22,7 +22,6 @@ def check_goalladder(g: GoalLadderConfig) -> None:
         "goalladder.latent-dim": g.latent_dim,
         "goalladder.relabel-batch-size": g.relabel_batch_size,
         "goalladder.reward-gamma": g.reward_gamma,
-        "goalladder.answer-pairs": g.answer_pairs,
     }
     if g.pixel_cells is not None:
         positive["goalladder.pixel-cells"] = g.pixel_cells

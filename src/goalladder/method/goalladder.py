@@ -110,7 +110,7 @@ class GoalLadderReward:
             elo_step=cfg.elo_step,
             no_decision_as_draw=cfg.no_decision_as_draw,
         )
-        self.answers = AnswerLog(cfg.answer_pairs) if cfg.metric_from_answers else None
+        self.answers = AnswerLog() if cfg.metric_from_answers else None
         self.feedback = (
             None
             if pool is None
@@ -231,11 +231,11 @@ class GoalLadderReward:
             stored_latents = replay.latents[: len(replay)].copy()
             previous_view = GoalMetric(self.cfg.target_goals)
             previous_view.fit(self.features(goal_frames), torch.from_numpy(stored_latents[sample]))
-            self._weigh_by_answers(previous_view)
+            self._weigh_by_answers(previous_view)  # its figures are the refreshed view's below
             if self._refreshes_encoder(step):
                 self.encoder = self.vae.make_frozen_copy()
         self.metric.fit(self.features(goal_frames), self._stored_features(replay, sample))
-        self._weigh_by_answers(self.metric)
+        self._answer_fit = self._weigh_by_answers(self.metric) or self._answer_fit
         rewards_before = replay.reward[: len(replay), 0].copy()
         start = time.perf_counter()
         distances = self.relabel(replay)
@@ -256,20 +256,21 @@ class GoalLadderReward:
         for observer in self.observers:
             observer.on_target_update(update)
 
-    def _weigh_by_answers(self, metric: GoalMetric) -> None:
-        """With the answer metric and enough decided comparisons: the weights they bear out,
-        in the features of the reward encoder as it stands."""
+    def _weigh_by_answers(self, metric: GoalMetric) -> dict[str, float]:
+        """With the answer metric and enough decided comparisons: ``metric`` takes the weights
+        they bear out, in the features of the reward encoder as it stands; returns how well
+        the weights explain the answers (empty: not refitted)."""
         if self.answers is None or self.target is None or len(self.answers) < MIN_PAIRS:
-            return
+            return {}
         winners, losers = without_target(*self.answers.frames(), self.target.frame)
         if len(winners) < MIN_PAIRS:
-            return
+            return {}
         winner_features, loser_features = self.features(winners), self.features(losers)
         equal = metric.distances(loser_features) > metric.distances(winner_features)
         metric.weigh_by_answers(winner_features, loser_features)
         learned = metric.distances(loser_features) > metric.distances(winner_features)
         assert metric.weights is not None
-        self._answer_fit = {  # how often the target is nearer each answer's winner
+        return {  # how often the target is nearer each answer's winner
             "answers/pairs": float(len(winners)),
             "answers/agree_before": float(equal.float().mean()),
             "answers/agree": float(learned.float().mean()),
