@@ -52,6 +52,7 @@ from goalladder.judges.base import Observation, Query, Verdict
 from goalladder.judges.config import JudgeConfig
 from goalladder.judges.factory import build_judge_pool
 from goalladder.judges.simulated import SimulatedTeacher
+from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.goalladder import GoalLadderReward
 from goalladder.method.latent_reward import latent_distances
@@ -104,11 +105,6 @@ def collect(cfg: TrainConfig, episodes: int, length: int, seed: int) -> dict[str
     return data
 
 
-def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
-    ranks_a, ranks_b = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    return float(np.corrcoef(ranks_a, ranks_b)[0, 1])
-
-
 def concordance(closeness: np.ndarray, progress: np.ndarray, min_gap: float) -> float:
     """Share of pairs (progress apart by > min_gap) where the more progressed is closer."""
     gap = progress[:, None] - progress[None, :]
@@ -127,7 +123,7 @@ def score(
     if len(near) > 1500:
         near = rng.choice(near, 1500, replace=False)
     return (
-        rank_correlation(-distances, data["progress"]),
+        rank_correlation(torch.from_numpy(-distances), torch.from_numpy(data["progress"])),
         concordance(-distances[near], data["progress"][near], min_gap),
         auc(-distances[data["working"]], -distances[data["idle"]], rng),
     )
