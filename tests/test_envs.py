@@ -368,6 +368,10 @@ def test_start_noise_moves_the_hand_start_per_episode_and_repeats_with_the_seed(
     assert np.allclose(objects[0], objects[1])  # the layout stays the seed's
     with pytest.raises(ValueError, match="start_noise"):
         make_env("drawer-close", start_noise=0.5)
+    from goalladder.envs.metaworld_tasks import MetaworldTask
+
+    with pytest.raises(ValueError, match="progress must be one of distance, shaped"):
+        MetaworldTask("drawer-close", progress="dense")  # type: ignore[arg-type]
 
 
 @metaworld_only

@@ -17,6 +17,13 @@ PROGRESS_KINDS: tuple[Progress, ...] = ("distance", "shaped")
 SHAPED_PROGRESS_SCALE = 10.0  # Metaworld's dense rewards lie in [0, 10]
 
 
+def check_progress_kind(progress: str) -> None:
+    """Raise ValueError unless ``progress`` is one of `PROGRESS_KINDS`."""
+    if progress not in PROGRESS_KINDS:
+        kinds = ", ".join(PROGRESS_KINDS)
+        raise ValueError(f"progress must be one of {kinds}, got {progress!r}")
+
+
 @dataclass(frozen=True)
 class EnvSpec:
     """One task: how to build it and how the paper words its goal (appendix B)."""
@@ -41,9 +48,7 @@ class EnvSpec:
 
     def check_progress(self, progress: str) -> None:
         """Raise ValueError unless this task can measure ``progress`` of that kind."""
-        if progress not in PROGRESS_KINDS:
-            kinds = ", ".join(PROGRESS_KINDS)
-            raise ValueError(f"progress must be one of {kinds}, got {progress!r}")
+        check_progress_kind(progress)
         if progress != "distance" and self.suite != "metaworld":
             raise ValueError(f"progress {progress} applies to the Metaworld tasks only")
 
