@@ -145,7 +145,8 @@ def main() -> None:
         overrides={"steps": args.steps} if args.steps is not None else {},
         variants=[(args.tag or None, flags_to_overrides(extra))],
     )
-    runs = [] if args.redraw else experiment.runs()
+    planned = experiment.runs()
+    runs = [] if args.redraw else planned
     if runs:
         sweep = run_sweep(experiment, workers=args.workers)
         if sweep.failed:
@@ -211,16 +212,16 @@ def main() -> None:
                 r.get("learning_from"),
             )
         )
-    # Together: the untagged methods and this invocation's; each label apart: all of them.
-    ran_labels = {r["method"] for r in results if r["method"] in METHODS} | {
-        label for label, _ in ran
+    # Together: the untagged methods and this invocation's (run or redrawn, so that
+    # `--redraw --tag T` draws T beside them); each label apart: all of them.
+    drawn = {r["method"] for r in results if r["method"] in METHODS} | {
+        run.run_dir.parent.name for run in planned
     }
+    together = {label: c for label, c in curves.items() if label in drawn}
     plot_learning_curves(
-        {label: c for label, c in curves.items() if label in ran_labels},
-        args.out / f"{stem}.png",
-        keys=keys,
-        title=f"{args.env} ({args.preset})",
+        together, args.out / f"{stem}.png", keys=keys, title=f"{args.env} ({args.preset})"
     )
+    print(f"drew {args.out / f'{stem}.png'}: {', '.join(together)}")
     plot_runs_grid(curves, args.out / f"{stem}_runs.png", title=f"{args.env}: every run")
     header = (
         f"{'method':<12} {'seed':>4} {'final':>6} {'best':>6} {'first>=thr':>10} "

@@ -93,3 +93,15 @@ def test_target_strip_draws_one_tile_per_update_thinned(tmp_path: Path) -> None:
     wide = Image.open(path).size
     save_target_strip([(0, frames[0], 0.0), (1000, frames[1], 0.0)], path, columns=6)
     assert Image.open(path).size[0] < wide[0]  # 2 tiles against 6
+
+
+def test_a_key_no_run_logged_gets_no_panel(tmp_path: Path) -> None:
+    # Rows kept without their run directory carry success alone: no empty return panel.
+    success = {"eval/success": [(1000, 0.0), (2000, 1.0)]}
+    both = {**success, "eval/return": [(1000, 3.0), (2000, 9.0)]}
+    keys = ("eval/success", "eval/return")
+    one, two = tmp_path / "one.png", tmp_path / "two.png"
+    plot_learning_curves({"oracle": [RunCurve("seed0", success)]}, one, keys=keys)
+    plot_learning_curves({"oracle": [RunCurve("seed0", both)]}, two, keys=keys)
+    with Image.open(one) as a, Image.open(two) as b:
+        assert a.size[0] < b.size[0] and a.size[1] == b.size[1]

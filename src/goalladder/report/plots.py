@@ -156,7 +156,14 @@ def bootstrap_ci(
     return float(low), float(high)
 
 
-def _draw_mean_band(ax: Any, label: str, curves: Sequence[RunCurve], key: str) -> None:
+def _colours(labels: Iterable[str]) -> dict[str, str]:
+    """One colour per label, the same in every panel of a figure."""
+    return {label: f"C{i % 10}" for i, label in enumerate(dict.fromkeys(labels))}
+
+
+def _draw_mean_band(
+    ax: Any, label: str, curves: Sequence[RunCurve], key: str, colour: str | None = None
+) -> None:
     """The mean over runs of ``key`` and its 95% bootstrap band, one line on ``ax``."""
     series = [sorted(curve.series.get(key, [])) for curve in curves]
     series = [s for s in series if s]
@@ -167,10 +174,12 @@ def _draw_mean_band(ax: Any, label: str, curves: Sequence[RunCurve], key: str) -
     # so far (evaluations hold until the next one).
     values = [[value_at(s, t) for s in series if s[0][0] <= t] for t in steps]
     mean = [sum(v) / len(v) for v in values]
-    ax.plot(steps, mean, label=f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})")
+    name = f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})"
+    ax.plot(steps, mean, label=name, color=colour)
     if len(series) > 1:
         bands = [bootstrap_ci(v) for v in values]
-        ax.fill_between(steps, [b[0] for b in bands], [b[1] for b in bands], alpha=0.2, lw=0)
+        low, high = [b[0] for b in bands], [b[1] for b in bands]
+        ax.fill_between(steps, low, high, alpha=0.2, lw=0, color=colour)
 
 
 def plot_learning_curves(
@@ -180,12 +189,17 @@ def plot_learning_curves(
     title: str = "",
 ) -> None:
     """Mean over seeds of each key against env steps, one line per label, with a 95%
-    bootstrap confidence band of the mean."""
+    bootstrap confidence band of the mean. A key no run logged gets no panel (runs kept
+    only as result rows carry their success alone)."""
+    keys = [k for k in keys if any(c.series.get(k) for cs in runs.values() for c in cs)] or [
+        keys[0]
+    ]
+    colours = _colours(runs)
     plt = pyplot()
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
         for label, curves in runs.items():
-            _draw_mean_band(ax, label, curves, key)
+            _draw_mean_band(ax, label, curves, key, colours[label])
         ax.set_xlabel("environment step")
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
@@ -212,9 +226,10 @@ def plot_task_grid(
     fig, axes = plt.subplots(rows, columns, figsize=(3.6 * columns, 2.8 * rows), squeeze=False)
     for ax in axes.flat[len(tasks) :]:
         ax.axis("off")
+    colours = _colours(label for runs in tasks.values() for label in runs)
     for ax, (task, runs) in zip(axes.flat, tasks.items(), strict=False):
         for label, curves in runs.items():
-            _draw_mean_band(ax, label, curves, key)
+            _draw_mean_band(ax, label, curves, key, colours[label])
         ax.set_title(task, fontsize=9)
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
