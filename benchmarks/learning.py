@@ -132,6 +132,14 @@ def main() -> None:
         help="train nothing: refresh the task's rows from their run directories and redraw",
     )
     parser.add_argument("--workers", type=int, default=1, help="runs at once")
+    parser.add_argument(
+        "--with",
+        dest="also",
+        nargs="+",
+        default=[],
+        metavar="LABEL",
+        help="also draw these labels (e.g. goalladder-vae) in the task's picture",
+    )
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
 
@@ -212,9 +220,10 @@ def main() -> None:
                 r.get("learning_from"),
             )
         )
-    # Together: the untagged methods and this invocation's (run or redrawn, so that
-    # `--redraw --tag T` draws T beside them); each label apart: all of them.
-    drawn = {r["method"] for r in results if r["method"] in METHODS} | {
+    # Together: the untagged methods, this invocation's (run or redrawn, so that
+    # `--redraw --tag T` draws T beside them) and those named by --with; each label apart:
+    # all of them.
+    drawn = {r["method"] for r in results if r["method"] in {*METHODS, *args.also}} | {
         run.run_dir.parent.name for run in planned
     }
     together = {label: c for label, c in curves.items() if label in drawn}

@@ -1,5 +1,6 @@
 """benchmarks/learning.py --redraw: nothing trains, and the task's picture draws the untagged
-methods beside the variant named by --tag (not every variant of the task)."""
+methods beside the variant named by --tag and those named by --with (not every variant of
+the task)."""
 
 from __future__ import annotations
 
@@ -38,6 +39,11 @@ def test_redraw_draws_the_tagged_variant_beside_the_methods(tmp_path: Path) -> N
     untagged = redraw(tmp_path)
     assert untagged.returncode == 0, untagged.stderr
     assert "learning_drawer-close.png: oracle, goalladder\n" in untagged.stdout
+    also = redraw(tmp_path, "--methods", "goalladder", "--tag", "x", "--with", "goalladder-y")
+    assert also.returncode == 0, also.stderr
+    assert "learning_drawer-close.png: oracle, goalladder, goalladder-x, goalladder-y\n" in (
+        also.stdout
+    )
     # Every row stays, and nothing ran.
     kept = json.loads((tmp_path / "results" / "learning_drawer-close.json").read_text())
     assert sorted(r["method"] for r in kept) == sorted(r["method"] for r in rows)

@@ -11,7 +11,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import pytest
@@ -19,6 +19,7 @@ import torch
 from tiny_models import save_tiny_clip, save_tiny_dinov2, save_tiny_s3d
 
 from goalladder.config import TrainConfig
+from goalladder.errors import ConfigError
 from goalladder.methods import METHODS, default_config
 
 CLI = [sys.executable, "-m", "goalladder.cli"]
@@ -53,6 +54,23 @@ def test_every_method_has_its_settings_and_a_default_config():
         assert cfg.method == name
     assert default_config("cartpole", "goalladder-buffer25", "cpu").goalladder.buffer_capacity == 25
     assert default_config("cartpole", "goalladder", "cpu").goalladder.buffer_capacity == 10
+
+
+def test_the_cpu_presets_metaworld_reward_passes_each_methods_checks():
+    """The cpu preset weighs the pixel cells by the judge's answers on Metaworld: fixed-goal,
+    which asks no judge, goes without them; the VAE needs the cells unset, and says so."""
+    from goalladder.method.checks import check_goalladder
+
+    for name in ("goalladder", "greedy", "goalladder-buffer25", "fixed-goal"):
+        check = METHODS[name].check
+        assert check is not None
+        check(default_config("drawer-close", name, "cpu"))
+    assert not default_config("drawer-close", "fixed-goal", "cpu").goalladder.metric_from_answers
+    cpu = default_config("drawer-close", "goalladder", "cpu").goalladder
+    vae = replace(cpu, reward_encoder="vae")
+    with pytest.raises(ConfigError, match=r"add --goalladder\.pixel-cells None"):
+        check_goalladder(vae)
+    check_goalladder(replace(vae, pixel_cells=None))
 
 
 def test_method_list_and_unknown_method():

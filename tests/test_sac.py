@@ -228,3 +228,14 @@ def test_config_presets_exist(bad):
     # PEBBLE's state-entropy pre-training on Metaworld in the cpu preset as in the paper's.
     assert preset_config("drawer-close", "goalladder", "cpu").pretrain_steps == 9000
     assert preset_config("cartpole", "goalladder", "cpu").pretrain_steps == 0
+    # The cpu preset's reward on Metaworld is beyond the paper; the paper preset keeps the
+    # paper's (the VAE latent, equal weights, min-max), and so do the classic tasks.
+    cpu = preset_config("drawer-close", "goalladder", "cpu").goalladder
+    assert (cpu.reward_encoder, cpu.pixel_cells) == ("pixels", 16)
+    assert cpu.metric_from_answers and cpu.reward_normalisation == "rank"
+    for kept in (
+        preset_config("drawer-close", "goalladder", "paper").goalladder,
+        preset_config("cartpole", "goalladder", "cpu").goalladder,
+    ):
+        assert (kept.reward_encoder, kept.pixel_cells) == ("vae", None)
+        assert not kept.metric_from_answers and kept.reward_normalisation == "min-max"

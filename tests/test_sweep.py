@@ -37,8 +37,11 @@ eval-every = 150
 
 
 def test_flags_and_the_grid(tmp_path):
-    assert as_flags({"sac.batch-size": 128, "fresh": True, "progress_bar": False}) == [
+    flags = {"sac.batch-size": 128, "fresh": True, "progress_bar": False,
+             "goalladder.metric-from-answers": False}  # fmt: skip
+    assert as_flags(flags) == [
         "--sac.batch-size", "128", "--fresh", "--no-progress-bar",
+        "--goalladder.no-metric-from-answers",
     ]  # fmt: skip
     path = write_experiment(
         tmp_path,

@@ -92,22 +92,22 @@ class GoalLadderConfig:
     reward_normalisation: Literal["min-max", "rank"] = "min-max"
     """Closeness of a frame to the target: min-max of the latent distance over the replay
     (paper), or rank, the share of the replay's frames at least as far (a scale that a
-    refreshed encoder cannot change)."""
+    refreshed encoder cannot change; the cpu preset's on Metaworld)."""
     encoder_frozen_after: int | None = None
     """Env steps after which the reward encoder is no longer refreshed (and the VAE no longer
     trains); None: refreshed at every target update (paper). A fixed encoder keeps the order
     of the frames by closeness to a target from changing under the agent."""
     reward_encoder: Literal["vae", "pixels", "clip", "dinov2"] = "vae"
     """Features the reward measures closeness in: the VAE's latent (paper); the frame's own
-    pixels (beyond the paper; no VAE is trained, method/goal_metric.py); or a pretrained
-    image encoder, CLIP or DINOv2 (the paper's encoder ablation; weights from
-    --goalladder.encoder-weights)."""
+    pixels (beyond the paper, the cpu preset's on Metaworld; no VAE is trained,
+    method/goal_metric.py); or a pretrained image encoder, CLIP or DINOv2 (the paper's
+    encoder ablation; weights from --goalladder.encoder-weights)."""
     pixel_cells: int | None = None
     """With the pixels reward encoder: the frame's pixels averaged over a cells x cells grid
-    (beyond the paper; 16 at 64 px: 4x4-pixel cells); None: every pixel. Alone it probes as
-    every pixel does (drawer-open 0.52 / 0.70 against 0.50 / 0.74); it gives the answer metric
-    few enough weights to learn (drawer-open progress corr 0.61 on 16x16 cells, 0.38 on every
-    pixel)."""
+    (beyond the paper; 16 at 64 px: 4x4-pixel cells, the cpu preset's on Metaworld); None:
+    every pixel. Alone it probes as every pixel does (drawer-open 0.52 / 0.70 against 0.50 /
+    0.74); it gives the answer metric few enough weights to learn (drawer-open progress corr
+    0.61 on 16x16 cells, 0.38 on every pixel)."""
     encoder_weights: Path | None = None
     """Local weights of the clip / dinov2 reward encoder (a Hugging Face save_pretrained
     directory); None: $GOALLADDER_CLIP_WEIGHTS or $GOALLADDER_DINOV2_WEIGHTS."""
@@ -119,9 +119,10 @@ class GoalLadderConfig:
     """Weigh each feature of the distance to the target by the judge's own answers: the
     weights under which the winners of the decided comparisons are nearer the target than
     the losers, refitted at each target update (beyond the paper; method/answer_metric.py).
-    False: equal weights (paper), or the consensus weights of several target goals. Reward
-    probe, 16x16 pixel cells: progress corr 0.57 -> 0.82 and object sensitivity 0.63 -> 0.82
-    on drawer-close; drawer-close seed 1 (with rank) 0.8 from 50k where the preset reads 0.0."""
+    False: equal weights (paper), or the consensus weights of several target goals. On in
+    the cpu preset on Metaworld. Reward probe, 16x16 pixel cells: progress corr 0.57 -> 0.82
+    and object sensitivity 0.63 -> 0.82 on drawer-close; in RL (with rank) drawer-close 0.98
+    over 3 seeds where the VAE latent reads 0.60."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4
@@ -311,6 +312,18 @@ def preset_config(env_name: str, method: str = "goalladder", preset: Preset = "c
             # drawer-close it was the one change that made a learned success hold for
             # several evaluations (benchmarks/README.md).
             cfg.pretrain_steps = 9000
+            # Beyond the paper: closeness on the frame's pixels averaged over 16x16 cells,
+            # each cell weighted by the judge's own answers, as a rank over the replay. The
+            # 64 px VAE latent sees the arm more than the object; on the 10 task-seeds run
+            # to 100k with both this is better on 5, equal on 4 and worse on 1, mean final
+            # 0.65 against 0.32 (benchmarks/README.md). The paper preset keeps the VAE.
+            cfg.goalladder = replace(
+                cfg.goalladder,
+                reward_encoder="pixels",
+                pixel_cells=16,
+                metric_from_answers=True,
+                reward_normalisation="rank",
+            )
         cfg.eval_every = 2000 if env_name == "cartpole" else 5000
         cfg.checkpoint_every = 5000
         # From the machine, not fixed: its cores, up to 4 (the preset's small networks).

@@ -99,14 +99,16 @@ class Experiment:
 
 
 def as_flags(overrides: dict[str, Any]) -> list[str]:
-    """{"sac.batch-size": 128, "fresh": true} -> ["--sac.batch-size", "128", "--fresh"]."""
+    """{"sac.batch-size": 128, "fresh": true, "goalladder.metric-from-answers": false} ->
+    ["--sac.batch-size", "128", "--fresh", "--goalladder.no-metric-from-answers"]."""
     flags: list[str] = []
     for key, value in overrides.items():
         name = "--" + key.lstrip("-").replace("_", "-")
         if value is True:
             flags.append(name)
-        elif value is False:
-            flags.append(name.replace("--", "--no-", 1))
+        elif value is False:  # tyro's negation goes on the field, not its group
+            group, dot, field = name[2:].rpartition(".")
+            flags.append(f"--{group}{dot}no-{field}")
         elif isinstance(value, list):
             flags += [name, *(str(v) for v in value)]
         else:

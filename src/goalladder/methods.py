@@ -118,6 +118,11 @@ def _check_fixed_goal(cfg: TrainConfig) -> None:
         raise ConfigError("--goalladder.metric-from-answers needs a judge; fixed-goal asks none")
 
 
+def _without_answers(cfg: TrainConfig) -> None:
+    """fixed-goal asks no judge, so there are no answers to weigh the features by."""
+    cfg.goalladder = replace(cfg.goalladder, metric_from_answers=False)
+
+
 def _buffer(capacity: int) -> Callable[[TrainConfig], None]:
     """The buffer-size ablation (paper table 3): keep ``capacity`` candidates after a prune."""
 
@@ -160,6 +165,7 @@ METHODS: dict[str, MethodSpec] = {
         "diagnostic: reward by closeness to one fixed goal frame, no judge",
         _fixed_goal,
         check=_check_fixed_goal,
+        configure=_without_answers,
     ),
     **{
         f"goalladder-buffer{n}": replace(

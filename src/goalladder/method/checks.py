@@ -26,7 +26,11 @@ def check_goalladder(g: GoalLadderConfig) -> None:
     if g.pixel_cells is not None:
         positive["goalladder.pixel-cells"] = g.pixel_cells
         if g.reward_encoder != "pixels":
-            raise ConfigError("--goalladder.pixel-cells needs --goalladder.reward-encoder pixels")
+            raise ConfigError(
+                "--goalladder.pixel-cells needs --goalladder.reward-encoder pixels (the cpu "
+                "preset sets both on Metaworld: with another encoder add "
+                "--goalladder.pixel-cells None)"
+            )
     if g.encoder_frozen_after is not None:
         positive["goalladder.encoder-frozen-after"] = g.encoder_frozen_after
     for name, value in positive.items():
