@@ -223,7 +223,8 @@ def main() -> None:
     # Together: the untagged methods, this invocation's (run or redrawn, so that
     # `--redraw --tag T` draws T beside them) and those named by --with; each label apart:
     # all of them.
-    drawn = {r["method"] for r in results if r["method"] in {*METHODS, *args.also}} | {
+    named = {*METHODS, *args.also}
+    drawn = {r["method"] for r in results if r["method"] in named} | {
         run.run_dir.parent.name for run in planned
     }
     together = {label: c for label, c in curves.items() if label in drawn}
