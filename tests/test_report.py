@@ -208,6 +208,20 @@ def test_changed_settings_name_what_a_resume_would_change_and_nothing_else() -> 
     assert [n for n, _, _ in changed_settings(old, new, allowed=frozenset({"steps"}))] == [
         "goalladder.buffer_capacity"
     ]
+    # Another method's section is not compared: the oracle reads no GoalLadder setting.
+    old["method"] = new["method"] = "oracle"
+    assert [n for n, _, _ in changed_settings(old, new)] == ["steps"]
+
+
+def test_the_sections_a_method_reads_are_config_sections() -> None:
+    from goalladder.config import TrainConfig
+    from goalladder.methods import METHOD_SECTIONS, METHODS
+
+    sections = {name for name, value in vars(TrainConfig()).items() if hasattr(value, "__dict__")}
+    assert sections >= METHOD_SECTIONS
+    assert all(spec.sections <= METHOD_SECTIONS for spec in METHODS.values())
+    assert METHODS["oracle"].sections == frozenset()
+    assert "goalladder" in METHODS["goalladder-buffer5"].sections
 
 
 def test_one_preset_on_two_suites_is_one_configuration_across_tasks() -> None:

@@ -131,6 +131,18 @@ def test_rerun_of_a_finished_run_does_no_more_steps_and_fresh_starts_over(tmp_pa
     assert strip_times(read_rows(tmp_path)) == strip_times(first)
 
 
+def test_a_resume_compares_only_the_settings_its_method_reads(tmp_path):
+    """An oracle run reads no GoalLadder or judge setting: a rerun that changes one (as a
+    preset's new GoalLadder default does) resumes it; a change to its own SAC is refused."""
+    from goalladder.errors import ConfigError
+
+    train_oracle_debug(tmp_path, 200)
+    other_method = ("--goalladder.buffer-capacity", "25", "--judge.teacher.mistake-rate", "0.5")
+    assert train_oracle_debug(tmp_path, 300, *other_method)["steps"] == 300
+    with pytest.raises(ConfigError, match=r"other settings \(sac.batch_size: 64 -> 32\)"):
+        train_oracle_debug(tmp_path, 400, "--sac.batch-size", "32")
+
+
 def test_eval_writes_a_video(tmp_path):
     train_oracle_debug(tmp_path, 200)
     result = run_cli("eval", str(tmp_path), "--episodes", "2")

@@ -2,7 +2,8 @@
 
 Two configurations learn the same thing when they agree on every field but the seed and the
 settings in `IGNORED`, which change how a run is carried out (where it writes, how fast, how
-often it logs) but not what it learns. The report groups seeds by this; a resume refuses a
+often it logs) but not what it learns, and the sections of other methods than the run's (an
+oracle run reads no GoalLadder setting). The report groups seeds by this; a resume refuses a
 rerun that would change it. Configs written by other versions of the code are read against
 today's schema: a field a config.json lacks (written before the option existed) reads as the
 option's default, which by the project's rule reproduces the earlier behaviour; a field
@@ -74,7 +75,21 @@ def learned_config(config: Mapping[str, Any]) -> dict[str, Any]:
         spec = ENV_SPECS.get(str(fields.get("env.name")))
         scale = None if spec is None else spec.progress_scale_of(fields["env.progress"])
         fields["judge.teacher.progress_scale"] = scale
-    return {name: value for name, value in fields.items() if name not in IGNORED}
+    unread = _sections_not_read(str(fields.get("method")))
+    return {
+        name: value
+        for name, value in fields.items()
+        if name not in IGNORED and name.split(".", 1)[0] not in unread
+    }
+
+
+def _sections_not_read(method: str) -> frozenset[str]:
+    """The method-specific sections a method does not read (none for a method since
+    removed: its settings are all compared)."""
+    from goalladder.methods import METHOD_SECTIONS, METHODS
+
+    spec = METHODS.get(method)
+    return frozenset() if spec is None else METHOD_SECTIONS - spec.sections
 
 
 def shown(value: Any) -> str:

@@ -22,6 +22,13 @@ if TYPE_CHECKING:  # the registry is read at start-up, before torch is loaded
     from goalladder.reward_source import Parts, RewardSource
 
 
+# The sections of `TrainConfig` that belong to methods; the rest (env, sac, steps, ...) every
+# method reads.
+METHOD_SECTIONS: frozenset[str] = frozenset(
+    {"judge", "reward", "goalladder", "rl_vlm_f", "vlm_rm", "roboclip", "fixed_goal"}
+)
+
+
 @dataclass(frozen=True)
 class MethodSpec:
     summary: str
@@ -35,6 +42,10 @@ class MethodSpec:
     """Validation of its own settings with no compute; raises ConfigError (one line)."""
     configure: Callable[[TrainConfig], None] | None = None
     """Changes it makes to a preset's defaults (before the command line's overrides)."""
+    sections: frozenset[str] = frozenset()
+    """The sections of `METHOD_SECTIONS` it reads: the others do not change what it learns,
+    so a resume or a report does not compare them (a preset's new GoalLadder default leaves
+    an oracle run resumable)."""
 
 
 # -- builders: each imports its method only when a run is built ---------------------------------
@@ -137,6 +148,7 @@ GOALLADDER = MethodSpec(
     _goalladder,
     uses_judge=True,
     check=_check_goalladder,
+    sections=frozenset({"judge", "reward", "goalladder"}),
 )
 
 METHODS: dict[str, MethodSpec] = {
@@ -150,22 +162,27 @@ METHODS: dict[str, MethodSpec] = {
         _rl_vlm_f,
         uses_judge=True,
         check=_check_rl_vlm_f,
+        # its feedback schedule may be GoalLadder's (--rl-vlm-f.schedule goalladder)
+        sections=frozenset({"judge", "reward", "rl_vlm_f", "goalladder"}),
     ),
     "vlm-rm": MethodSpec(
         "VLM-RM: CLIP image-text similarity with goal-baseline projection",
         _vlm_rm,
         check=_check_vlm_rm,
+        sections=frozenset({"reward", "vlm_rm"}),
     ),
     "roboclip": MethodSpec(
         "RoboCLIP (text): S3D video-text similarity at the episode's end",
         _roboclip,
         check=_check_roboclip,
+        sections=frozenset({"reward", "roboclip"}),
     ),
     "fixed-goal": MethodSpec(
         "diagnostic: reward by closeness to one fixed goal frame, no judge",
         _fixed_goal,
         check=_check_fixed_goal,
         configure=_without_answers,
+        sections=frozenset({"reward", "fixed_goal", "goalladder"}),  # GoalLadder's reward
     ),
     **{
         f"goalladder-buffer{n}": replace(
