@@ -314,9 +314,9 @@ def preset_config(env_name: str, method: str = "goalladder", preset: Preset = "c
             cfg.pretrain_steps = 9000
             # Beyond the paper: closeness on the frame's pixels averaged over 16x16 cells,
             # each cell weighted by the judge's own answers, as a rank over the replay. The
-            # 64 px VAE latent sees the arm more than the object; on the 10 task-seeds run
-            # to 100k with both this is better on 5, equal on 4 and worse on 1, mean final
-            # 0.65 against 0.32 (benchmarks/README.md). The paper preset keeps the VAE.
+            # 64 px VAE latent sees the arm more than the object; on the 12 task-seeds run
+            # to 100k with both this is better on 6, equal on 5 and worse on 1, mean final
+            # 0.52 against 0.27 (benchmarks/README.md). The paper preset keeps the VAE.
             cfg.goalladder = replace(
                 cfg.goalladder,
                 reward_encoder="pixels",
