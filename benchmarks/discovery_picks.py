@@ -35,7 +35,7 @@ GAINS = {"moved": 0.01, "moved far": 0.25}  # shares of the task's progress scal
 
 def run_figures(run_dir: Path, queries: int) -> dict[str, Any]:
     try:
-        cfg, state = load_run(run_dir)
+        cfg, state = load_run(run_dir, progress="distance")  # shaped progress pays the reach
     except ConfigError as error:
         sys.exit(str(error))
     replay, side = state["replay"], cfg.env.frame_size

@@ -42,14 +42,9 @@ PHASES = ("random", "pre-training", "after")  # an episode's phase: the one it e
 
 def run_figures(run_dir: Path) -> dict[str, Any]:
     try:
-        cfg, state = load_run(run_dir)
+        cfg, state = load_run(run_dir, progress="distance")  # shaped progress pays the reach
     except ConfigError as error:
         sys.exit(str(error))
-    if cfg.env.progress != "distance":  # the replay's progress then pays the reach too
-        sys.exit(
-            f"{run_dir}: its replay stores {cfg.env.progress} progress (--env.progress); "
-            "the object's motion is read from distance progress only"
-        )
     replay = state["replay"]
     progress = np.asarray(replay["progress"], dtype=np.float64)
     scale = ENV_SPECS[cfg.env.name].progress_scale

@@ -23,6 +23,9 @@ def test_train_then_load_policy_acts_like_the_trained_agent(tmp_path):
 
     loaded, state = goalladder.load_run(result.run_dir)
     assert loaded == cfg and state["step"] == 300
+    assert goalladder.load_run(result.run_dir, progress="distance")[0] == cfg
+    with pytest.raises(ConfigError, match="stores distance progress"):
+        goalladder.load_run(result.run_dir, progress="shaped")
 
     policy = goalladder.load_policy(result.run_dir)
     env = make_env("cartpole", seed=0, frame_size=32)

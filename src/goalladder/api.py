@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from goalladder.config import TrainConfig, read_run_config
+from goalladder.envs.registry import Progress
 from goalladder.errors import ConfigError
 from goalladder.rl.sac import Actor
 from goalladder.runs import POLICY, CheckpointError, load_checkpoint
@@ -70,14 +71,23 @@ class Policy:
         return action[0] if x.dim() == 1 else action
 
 
-def load_run(run_dir: Path | str) -> tuple[TrainConfig, dict[str, Any]]:
+def load_run(
+    run_dir: Path | str, progress: Progress | None = None
+) -> tuple[TrainConfig, dict[str, Any]]:
     """A run's resolved config and the checkpoint a rerun would resume from. What is not a
-    run (no config.json or checkpoint, or a damaged one) raises ConfigError with one line."""
+    run (no config.json or checkpoint, or a damaged one) raises ConfigError with one line, as
+    does, given `progress`, a run whose replay stores progress of another kind (a diagnostic
+    that reads the object's distance from it cannot read a shaped run's)."""
     run_dir = Path(run_dir)
     missing = ConfigError(f"{run_dir} holds no run (config.json and a checkpoint)")
     if not (run_dir / "config.json").exists():
         raise missing
     cfg = read_run_config(run_dir)[0]  # before the checkpoint, the larger read
+    if progress is not None and cfg.env.progress != progress:
+        raise ConfigError(
+            f"{run_dir}: its replay stores {cfg.env.progress} progress (--env.progress); "
+            f"this reads {progress} progress only"
+        )
     try:
         state = load_checkpoint(run_dir, quiet=True)
     except CheckpointError as error:
