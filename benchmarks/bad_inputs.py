@@ -124,6 +124,11 @@ CASES = [
         train("--goalladder.pixel-cells", "16"),
         "needs --goalladder.reward-encoder pixels",
     ),
+    Case(
+        "negative target extrapolation",
+        train("--goalladder.target-extrapolation", "-0.5"),
+        "target-extrapolation must be 0 or more",
+    ),
     Case("NaN in a config field", train("--goalladder.reward-gamma", "nan"), "reward-gamma"),
     Case("negative query budget", train("--judge.max-queries", "-1"), "max_queries must be"),
     Case("NaN cost budget", train("--judge.max-cost-usd", "nan"), "max_cost_usd must be"),

@@ -46,6 +46,20 @@ def test_what_equally_good_goals_disagree_on_counts_less():
     assert consensus.distances(done_elsewhere) < consensus.distances(undone_at_the_pose)
 
 
+def test_pushed_past_the_target_a_frame_beyond_it_is_nearer_than_the_target():
+    metric = GoalMetric(goals=1)
+    target, below = torch.tensor([1.0, 1.0]), torch.tensor([0.0, 1.0])
+    metric.fit(target[None], None)
+    metric.push_past(below, share=0.5)
+    torch.testing.assert_close(metric.center, torch.tensor([1.5, 1.0]))
+    beyond, at_target, at_below = metric.distances(torch.tensor([[1.5, 1.0], [1, 1], [0, 1]]))
+    assert beyond < at_target < at_below  # ordered along the climb, the top goal no longer best
+    with pytest.raises(ValueError, match="features"):
+        metric.push_past(torch.zeros(3), share=0.5)
+    with pytest.raises(RuntimeError, match="fit"):
+        GoalMetric(1).push_past(below, share=0.5)
+
+
 def test_bad_use_is_refused():
     with pytest.raises(ValueError, match="at least 1"):
         GoalMetric(0)

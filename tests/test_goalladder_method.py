@@ -267,6 +267,32 @@ def test_a_consensus_target_relabels_every_frame_with_its_own_distance(rows, enc
     assert (latent is None) == (encoder == "pixels")
 
 
+def test_an_extrapolated_target_is_pushed_past_the_top_goal_away_from_the_rung_below(rows):
+    source = make_source(reward_encoder="pixels", target_extrapolation=1.0, reward_gamma=1.0)
+    replay = filled_replay(source, rows[:60], capacity=60)
+    source.goals.seed_with(
+        [replay.frames[0], replay.frames[59]], [replay.progress[0], replay.progress[59]], step=0
+    )
+    source.update_target(step=30, replay=replay)
+    first = source.target
+    # no rung below the first target yet: the centre is the top goal itself
+    torch.testing.assert_close(source.metric.center, source.features(first.frame[None])[0])
+    other = next(c for c in source.goals if c.uid != first.uid)
+    other.rating = first.rating + 100
+    source.update_target(step=60, replay=replay)
+    np.testing.assert_array_equal(source.rung_below, first.frame)
+    top, below = source.features(np.stack([other.frame, first.frame]))
+    torch.testing.assert_close(source.metric.center, 2 * top - below)
+    expected = source.closeness(source.metric.distances(source.features(replay.frames[:60])))
+    np.testing.assert_allclose(replay.reward[:, 0], expected.numpy(), rtol=1e-4, atol=1e-5)
+    # the same top goal at the next update keeps its rung below; a checkpoint keeps it too
+    source.update_target(step=90, replay=replay)
+    np.testing.assert_array_equal(source.rung_below, first.frame)
+    resumed = make_source(reward_encoder="pixels", target_extrapolation=1.0, reward_gamma=1.0)
+    resumed.load_state_dict(source.state_dict())
+    np.testing.assert_array_equal(resumed.rung_below, first.frame)
+
+
 def test_pixels_with_a_consensus_train_and_resume(tmp_path):
     flags = ("--goalladder.reward-encoder", "pixels", "--goalladder.target-goals", "3")
     summary, last = train_cartpole_debug(tmp_path, 300, *flags)

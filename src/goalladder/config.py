@@ -123,6 +123,12 @@ class GoalLadderConfig:
     the cpu preset on Metaworld. Reward probe, 16x16 pixel cells: progress corr 0.57 -> 0.82
     and object sensitivity 0.63 -> 0.82 on drawer-close; in RL (with rank) drawer-close 0.98
     over 3 seeds where the VAE latent reads 0.60."""
+    target_extrapolation: float = 0.0
+    """Beyond the paper (0: off): the target is moved past the top goal, away from the rung
+    below it (the target it replaced), by this share of their difference in the reward's
+    features: c = g + share (g - g_below). A frame that goes further than the top goal in
+    the way it bettered the rung below is then nearer than the top goal itself, where plain
+    closeness to one frame pays nothing for going past it (method/goal_metric.py)."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

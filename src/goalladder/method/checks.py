@@ -36,6 +36,10 @@ def check_goalladder(g: GoalLadderConfig) -> None:
     for name, value in positive.items():
         if not value > 0:  # also refuses NaN
             raise ConfigError(f"--{name} must be positive, got {value}")
+    if not 0.0 <= g.target_extrapolation < float("inf"):  # also refuses NaN
+        raise ConfigError(
+            f"--goalladder.target-extrapolation must be 0 or more, got {g.target_extrapolation}"
+        )
     if g.target_goals > g.buffer_capacity:
         raise ConfigError("--goalladder.target-goals cannot exceed --goalladder.buffer-capacity")
     if g.reward_encoder in PRETRAINED:

@@ -18,6 +18,10 @@ the 64 px VAE latent to follow the robot arm far more than the task's object:
   the judge's, the replay is the agent's. With k = 1 it is the paper's plain distance.
 - ``GoalMetric.weigh_by_answers``: weights learned from the judge's decided comparisons
   instead (method/answer_metric.py).
+- ``GoalMetric.push_past``: the centre moved past the target, away from the rung below it
+  (``--goalladder.target-extrapolation``). Closeness to a frame is highest at that frame, so
+  a frame that goes further (the drawer opened more than in the top goal) is paid less than
+  the top goal; the ladder then climbs only as fast as exploration overshoots by chance.
 """
 
 from __future__ import annotations
@@ -87,6 +91,15 @@ class GoalMetric:
         if self.center is None:
             raise RuntimeError("GoalMetric.fit must be called before weigh_by_answers")
         self.weights = fit_answer_weights(winners, losers, self.center.to(winners.device))
+
+    def push_past(self, below: torch.Tensor, share: float) -> None:
+        """Move the centre past the target, away from ``below`` (F,), the features of the rung
+        below it, by ``share`` of their difference: c + share (c - below)."""
+        if self.center is None:
+            raise RuntimeError("GoalMetric.fit must be called before push_past")
+        if below.shape != self.center.shape:
+            raise ValueError(f"need features {tuple(self.center.shape)}, got {tuple(below.shape)}")
+        self.center = self.center + share * (self.center - below.to(self.center.device))
 
     def distances(self, features: torch.Tensor) -> torch.Tensor:
         """(N,) distances of features (N, F) to the target."""

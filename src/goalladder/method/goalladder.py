@@ -124,6 +124,7 @@ class GoalLadderReward:
             gamma=cfg.reward_gamma, normalisation=cfg.reward_normalisation
         )
         self.target: Candidate | None = None
+        self.rung_below: np.ndarray | None = None  # the frame of the target before this one
         self.latest_episode: np.ndarray | None = None
         self.relabels = 0
         self._last_vae: dict[str, torch.Tensor] = {}
@@ -220,6 +221,8 @@ class GoalLadderReward:
         self.goals.prune(step=step)
         previous_target = self.target
         self.target = self.goals.top
+        if previous_target is not None and previous_target.uid != self.target.uid:
+            self.rung_below = previous_target.frame
         others = [c for c in self.goals.ranked() if c is not self.target]
         goal_frames = np.stack([c.frame for c in [self.target, *others][: self.cfg.target_goals]])
         assert replay.frames is not None
@@ -230,11 +233,11 @@ class GoalLadderReward:
         if self.vae is not None and replay.latents is not None:
             stored_latents = replay.latents[: len(replay)].copy()
             previous_view = GoalMetric(self.cfg.target_goals)
-            previous_view.fit(self.features(goal_frames), torch.from_numpy(stored_latents[sample]))
+            self._fit_metric(previous_view, goal_frames, torch.from_numpy(stored_latents[sample]))
             self._weigh_by_answers(previous_view)  # its figures are the refreshed view's below
             if self._refreshes_encoder(step):
                 self.encoder = self.vae.make_frozen_copy()
-        self.metric.fit(self.features(goal_frames), self._stored_features(replay, sample))
+        self._fit_metric(self.metric, goal_frames, self._stored_features(replay, sample))
         self._answer_fit = self._weigh_by_answers(self.metric) or self._answer_fit
         rewards_before = replay.reward[: len(replay), 0].copy()
         start = time.perf_counter()
@@ -255,6 +258,16 @@ class GoalLadderReward:
         )
         for observer in self.observers:
             observer.on_target_update(update)
+
+    def _fit_metric(
+        self, metric: GoalMetric, goal_frames: np.ndarray, replay_features: torch.Tensor
+    ) -> None:
+        """``metric`` fitted to the goals in the reward encoder's features as it stands, and
+        with --goalladder.target-extrapolation pushed past the rung below."""
+        metric.fit(self.features(goal_frames), replay_features)
+        share = self.cfg.target_extrapolation
+        if share > 0 and self.rung_below is not None:
+            metric.push_past(self.features(self.rung_below[None])[0], share)
 
     def _weigh_by_answers(self, metric: GoalMetric) -> dict[str, float]:
         """With the answer metric and enough decided comparisons: ``metric`` takes the weights
@@ -345,6 +358,7 @@ class GoalLadderReward:
                 "rating": self.target.rating,
                 "step_found": self.target.step_found,
             },
+            "rung_below": self.rung_below,
             "latest_episode": self.latest_episode,
             "pool": None if self.pool is None else self.pool.state_dict(),
             "rng": self.rng.bit_generator.state,
@@ -373,6 +387,7 @@ class GoalLadderReward:
                 progress=t["progress"],
                 uid=state["target_uid"],
             )
+        self.rung_below = state.get("rung_below")  # absent from older checkpoints
         self.latest_episode = state["latest_episode"]
         self._last_vae = {k: torch.tensor(v) for k, v in state.get("last_vae", {}).items()}
         if self.pool is not None:
