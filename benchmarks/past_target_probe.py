@@ -26,22 +26,29 @@ under the tag, with the resolved config and the commit:
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from reward_probe import METAWORLD, auc, collect, judged_pairs, reward_model
+from reward_probe import (
+    auc,
+    collect,
+    judged_pairs,
+    merge_row,
+    parse_probe_args,
+    probe_parser,
+    provenance,
+    reward_model,
+    task_config,
+)
 
-from goalladder.cli import train_config_from_argv
 from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS
 from goalladder.judges.simulated import SimulatedTeacher
 from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric
-from goalladder.runs import git_commit, to_jsonable
 
 RESULTS = Path(__file__).parent / "results"
 STAGE = (0.25, 0.6)  # where targets are drawn, in normalised progress
@@ -99,42 +106,17 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--envs", nargs="+", default=METAWORLD, choices=METAWORLD)
+    parser = probe_parser(__doc__.split("\n\n")[0], goals=30)
     parser.add_argument("--shares", nargs="+", type=float, default=[0.0, 0.5, 1.0])
-    parser.add_argument("--preset", default="cpu")
-    parser.add_argument("--env-steps", type=int, default=50_000, help="as reward_probe.py's")
-    parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--length", type=int, default=200)
-    parser.add_argument("--goals", type=int, default=30, help="targets scored per task")
-    parser.add_argument("--answers", type=int, default=500, help="judged pairs per target")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--torch-threads", type=int, default=1)
-    parser.add_argument("--tag", default="preset")
-    args, extra = parser.parse_known_args()
-    extra = [a for a in extra if a != "--"]
-    torch.set_num_threads(args.torch_threads)
-
-    path = RESULTS / "past_target_probe.json"
+    args, extra = parse_probe_args(parser)
     print(f"{'task':<22} " + "  ".join(f"share {s:<4g} past/at  corr" for s in args.shares))
     for env_name in args.envs:
-        cfg = train_config_from_argv(["--env", env_name, "--preset", args.preset, *extra])
-        row: dict[str, Any] = {"shares": probe_task(cfg, args)}
-        row["config"] = {
-            "env": to_jsonable(cfg.env),
-            "goalladder": to_jsonable(cfg.goalladder),
-            "teacher": to_jsonable(cfg.judge.teacher),
-            "probe": {k: v for k, v in vars(args).items() if k not in ("envs", "tag")},
-            "flags": extra,
-        }
-        row["commit"] = git_commit()
+        cfg = task_config(env_name, args, extra)
+        row: dict[str, Any] = {"shares": probe_task(cfg, args), **provenance(cfg, args, extra)}
         cells = [row["shares"][str(s)] for s in args.shares]
         line = "  ".join(f"{c['past_over_at']:>14.2f}  {c['progress_corr']:+.2f}" for c in cells)
         print(f"{env_name:<22} {line}", flush=True)
-        results = json.loads(path.read_text()) if path.exists() else {}
-        results.setdefault(args.tag, {})[env_name] = row
-        RESULTS.mkdir(exist_ok=True)
-        path.write_text(json.dumps(results, indent=1) + "\n")
+        merge_row(RESULTS / "past_target_probe.json", args.tag, env_name, row)
 
 
 if __name__ == "__main__":

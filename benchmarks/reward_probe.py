@@ -244,8 +244,9 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def probe_parser(description: str, goals: int) -> argparse.ArgumentParser:
+    """The frame set's and the reward model's options (shared with past_target_probe.py)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--envs", nargs="+", default=METAWORLD, choices=METAWORLD)
     parser.add_argument("--preset", default="cpu")
     parser.add_argument(
@@ -253,7 +254,7 @@ def main() -> None:
     )
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--length", type=int, default=200)
-    parser.add_argument("--goals", type=int, default=100, help="targets scored per task")
+    parser.add_argument("--goals", type=int, default=goals, help="targets scored per task")
     parser.add_argument(
         "--answers",
         type=int,
@@ -263,23 +264,51 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--tag", default="preset")
-    args, extra = parser.parse_known_args()
-    extra = [a for a in extra if a != "--"]
-    torch.set_num_threads(args.torch_threads)
+    return parser
 
-    path = RESULTS / "reward_probe.json"
-    rows = {}
-    for env_name in args.envs:
-        cfg = train_config_from_argv(["--env", env_name, "--preset", args.preset, *extra])
-        row = probe_task(cfg, args)
-        row["config"] = {
+
+def parse_probe_args(parser: argparse.ArgumentParser) -> tuple[argparse.Namespace, list[str]]:
+    """The options, and the `goalladder train` flags after ``--``; torch's threads set."""
+    args, extra = parser.parse_known_args()
+    torch.set_num_threads(args.torch_threads)
+    return args, [a for a in extra if a != "--"]
+
+
+def task_config(env_name: str, args: argparse.Namespace, extra: list[str]) -> TrainConfig:
+    return train_config_from_argv(["--env", env_name, "--preset", args.preset, *extra])
+
+
+def provenance(cfg: TrainConfig, args: argparse.Namespace, extra: list[str]) -> dict[str, Any]:
+    """What a row records to be rerun exactly: the resolved config, the probe's options, the
+    commit."""
+    probe = {k: v for k, v in vars(args).items() if k not in ("envs", "tag")}
+    return {
+        "config": {
             "env": to_jsonable(cfg.env),
             "goalladder": to_jsonable(cfg.goalladder),
             "teacher": to_jsonable(cfg.judge.teacher),
-            "probe": {k: v for k, v in vars(args).items() if k not in ("envs", "tag")},
+            "probe": probe,
             "flags": extra,
-        }
-        row["commit"] = git_commit()
+        },
+        "commit": git_commit(),
+    }
+
+
+def merge_row(path: Path, tag: str, env_name: str, row: dict[str, Any]) -> None:
+    """The row into the JSON file of rows by tag and task."""
+    results = json.loads(path.read_text()) if path.exists() else {}
+    results.setdefault(tag, {})[env_name] = row
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(results, indent=1) + "\n")
+
+
+def main() -> None:
+    args, extra = parse_probe_args(probe_parser(__doc__.split("\n\n")[0], goals=100))
+    rows = {}
+    for env_name in args.envs:
+        cfg = task_config(env_name, args, extra)
+        row = probe_task(cfg, args)
+        row.update(provenance(cfg, args, extra))
         rows[env_name] = row
         print(
             f"{env_name:<22} (a) {row['progress_corr']:+.2f}  (b) {row['object_sensitivity']:.2f}"
@@ -289,10 +318,7 @@ def main() -> None:
             f"  ({row['wall_s']:.0f} s)",
             flush=True,
         )
-        RESULTS.mkdir(exist_ok=True)
-        results = json.loads(path.read_text()) if path.exists() else {}
-        results.setdefault(args.tag, {})[env_name] = row
-        path.write_text(json.dumps(results, indent=1) + "\n")
+        merge_row(RESULTS / "reward_probe.json", args.tag, env_name, row)
     print(f"\n{args.tag}: (a) progress corr >= 0.8, (b) object sensitivity >= 0.9")
     print(f"{'task':<22} {'(a)':>6} {'(b)':>6} {'(c)':>6}   pixels (a) (b) (c)")
     for env_name, row in rows.items():
