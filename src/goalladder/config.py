@@ -128,7 +128,11 @@ class GoalLadderConfig:
     below it (the target it replaced), by this share of their difference in the reward's
     features: c = g + share (g - g_below). A frame that goes further than the top goal in
     the way it bettered the rung below is then nearer than the top goal itself, where plain
-    closeness to one frame pays nothing for going past it (method/goal_metric.py)."""
+    closeness to one frame pays nothing for going past it (method/goal_metric.py). Measured
+    (benchmarks/README.md): past_target_probe.py, a frame past the target beats one at its
+    stage 0.33-0.44 of the time plain, 0.47-0.69 at 4; in RL at 8 window-open seed 0 reads
+    1.00 at 100k (first 0.9 at 50k) where the cpu preset reads 0.07, drawer-open seed 0
+    0.00 as the preset (its drawer never opened). No preset takes it yet."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

@@ -37,6 +37,8 @@ from goalladder.method.vae import ConvVAE, FrameBatch, VAETrainer, encode_mean
 from goalladder.reward_source import Parts
 from goalladder.rl.replay import ReplayBuffer
 
+TARGET_KEYS = ("frame", "progress", "rating", "step_found")  # the target in a checkpoint, by uid
+
 
 def build_goalladder(parts: Parts, *, greedy: bool) -> GoalLadderReward:
     """GoalLadder (or its no-ELO ablation) with the run's judge, diagnostics and pictures."""
@@ -260,11 +262,10 @@ class GoalLadderReward:
             observer.on_target_update(update)
 
     def _fit_metric(
-        self, metric: GoalMetric, goal_frames: np.ndarray, replay_features: torch.Tensor
+        self, metric: GoalMetric, goal_frames: np.ndarray, sample: torch.Tensor
     ) -> None:
-        """``metric`` fitted to the goals in the reward encoder's features as it stands, and
-        with --goalladder.target-extrapolation pushed past the rung below."""
-        metric.fit(self.features(goal_frames), replay_features)
+        """``metric`` fitted to the goals and a replay ``sample``, pushed past the rung below."""
+        metric.fit(self.features(goal_frames), sample)
         share = self.cfg.target_extrapolation
         if share > 0 and self.rung_below is not None:
             metric.push_past(self.features(self.rung_below[None])[0], share)
@@ -351,13 +352,8 @@ class GoalLadderReward:
             "closeness": self.closeness.state_dict(),
             "target_uid": None if self.target is None else self.target.uid,
             "target": None
-            if self.target is None
-            else {
-                "frame": self.target.frame,
-                "progress": self.target.progress,
-                "rating": self.target.rating,
-                "step_found": self.target.step_found,
-            },
+            if (t := self.target) is None
+            else {k: getattr(t, k) for k in TARGET_KEYS},
             "rung_below": self.rung_below,
             "latest_episode": self.latest_episode,
             "pool": None if self.pool is None else self.pool.state_dict(),
@@ -379,14 +375,7 @@ class GoalLadderReward:
         self._answer_fit = dict(state.get("answer_fit", {}))
         self.closeness.load_state_dict(state["closeness"])
         if state["target"] is not None:
-            t = state["target"]
-            self.target = Candidate(
-                frame=t["frame"],
-                rating=t["rating"],
-                step_found=t["step_found"],
-                progress=t["progress"],
-                uid=state["target_uid"],
-            )
+            self.target = Candidate(**state["target"], uid=state["target_uid"])
         self.rung_below = state.get("rung_below")  # absent from older checkpoints
         self.latest_episode = state["latest_episode"]
         self._last_vae = {k: torch.tensor(v) for k, v in state.get("last_vae", {}).items()}
