@@ -5,7 +5,7 @@ import pytest
 import torch
 from test_goalladder_method import cartpole_frames, filled_replay, make_source, train_cartpole_debug
 
-from goalladder.method.discovery_picks import farthest_point_picks, pick_frames
+from goalladder.method.discovery_picks import farthest_point_picks, pick_episode_rows, pick_frames
 
 
 def episode_with_a_brief_success(length=500, size=64, done=range(300, 320), seed=0):
@@ -61,6 +61,26 @@ def test_uniform_is_the_paper_draw_and_bad_rules_are_refused():
         pick_frames("newest", frames, 5, np.random.default_rng(0))  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         farthest_point_picks(frames[:0], 5)
+
+
+class UnreadableStore:
+    """A frame store that fails when read: the uniform draw must not read frames."""
+
+    def __getitem__(self, rows):
+        raise AssertionError("the uniform draw read frames")
+
+
+def test_episode_rows_are_drawn_among_the_episode_and_uniform_reads_no_frame():
+    episode = np.arange(30, 70) % 50  # a wrapped ring's rows, in the episode's order
+    unreadable, rng = UnreadableStore(), np.random.default_rng(3)
+    rows = pick_episode_rows("uniform", episode, unreadable, 5, rng)  # type: ignore[arg-type]
+    positions = np.random.default_rng(3).choice(len(episode), size=5)
+    np.testing.assert_array_equal(rows, episode[positions])  # the paper's draw, same stream
+    store = np.zeros((50, 64, 64, 3), dtype=np.uint8)
+    store[episode] = episode_with_a_brief_success(length=40, done=range(12, 15))
+    rows = pick_episode_rows("diverse", episode, store, 3, np.random.default_rng(0))
+    np.testing.assert_array_equal(rows, episode[farthest_point_picks(store[episode], 3)])
+    assert int(rows[0]) in {int(episode[t]) for t in range(12, 15)}
 
 
 def test_the_method_asks_about_the_diverse_frames_of_a_wrapped_episode():

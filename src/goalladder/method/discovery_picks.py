@@ -15,19 +15,21 @@ Nothing here reads ground truth; the picks depend on the frames only (no random 
 
 from __future__ import annotations
 
-from typing import Literal, get_args
+from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from numpy.random import Generator
+
+if TYPE_CHECKING:
+    from goalladder.rl.replay import FrameStore
 
 DiscoveryPicks = Literal["uniform", "diverse"]
 COMPARE_SIZE = 32
 
 
-def pick_frames(
-    rule: DiscoveryPicks, frames: np.ndarray, count: int, rng: np.random.Generator
-) -> np.ndarray:
+def pick_frames(rule: DiscoveryPicks, frames: np.ndarray, count: int, rng: Generator) -> np.ndarray:
     """Positions in ``frames`` (N, H, W, 3) uint8, an episode in order, of the ``count``
     frames to ask about: drawn uniformly with replacement (paper), or ``diverse``."""
     if rule == "uniform":
@@ -35,6 +37,21 @@ def pick_frames(
     if rule == "diverse":
         return farthest_point_picks(frames, count)
     raise ValueError(f"discovery picks must be one of {get_args(DiscoveryPicks)}, got {rule!r}")
+
+
+def pick_episode_rows(
+    rule: DiscoveryPicks,
+    episode: np.ndarray,
+    store: FrameStore | np.ndarray,
+    count: int,
+    rng: Generator,
+) -> np.ndarray:
+    """Rows of a frame ``store`` to ask about, among an ``episode``'s rows (in its order, a
+    wrapped ring included). The uniform draw is ``pick_frames``'s without reading a frame:
+    a memory-mapped store is read only where the rule looks at the frames."""
+    if rule == "uniform":
+        return rng.choice(episode, size=count)
+    return episode[pick_frames(rule, store[episode], count, rng)]
 
 
 @torch.inference_mode()

@@ -27,7 +27,7 @@ from goalladder.config import GoalLadderConfig
 from goalladder.judges.base import Observation
 from goalladder.judges.pool import JudgePool
 from goalladder.method.answer_metric import MIN_PAIRS, AnswerLog, without_target
-from goalladder.method.discovery_picks import pick_frames
+from goalladder.method.discovery_picks import pick_episode_rows
 from goalladder.method.feedback import FeedbackSession
 from goalladder.method.goal_buffer import Candidate, GoalBuffer
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
@@ -194,12 +194,8 @@ class GoalLadderReward:
 
     def _recent_observations(self, replay: ReplayBuffer) -> list[Observation]:
         assert self.latest_episode is not None and replay.frames is not None
-        episode, count = self.latest_episode, self.cfg.queries_per_feedback
-        if self.cfg.discovery_picks == "uniform":  # pick_frames's draw, without reading frames
-            picks = self.rng.choice(episode, size=count)
-        else:  # the episode's rows are in its order, wrapped ring included
-            frames = replay.frames[episode]
-            picks = episode[pick_frames(self.cfg.discovery_picks, frames, count, self.rng)]
+        rule, count = self.cfg.discovery_picks, self.cfg.queries_per_feedback
+        picks = pick_episode_rows(rule, self.latest_episode, replay.frames, count, self.rng)
         return [
             Observation(frame=np.array(replay.frames[int(i)]), progress=float(replay.progress[i]))
             for i in picks
