@@ -8,7 +8,8 @@ from the rung below it: c = g + s (g - g_below).
 
 On the frame sets of benchmarks/reward_probe.py (cached under runs/probe) and its reward
 model, for targets drawn at an intermediate stage of the task (normalised progress 0.25 to
-0.6 of the set's range) with a rung below drawn 0.05 to 0.25 lower, each share is scored on:
+0.6 of the set's range) with a rung below drawn 0.05 to 0.25 lower (`--rung-gap`), each share
+is scored on:
 
 - ``past_over_at``: among frames whose hand is within 5 cm of the target's hand, the chance
   that a frame past the target (progress > 0.05 above it) is nearer the target than a frame
@@ -52,7 +53,7 @@ from goalladder.method.goal_metric import GoalMetric
 
 RESULTS = Path(__file__).parent / "results"
 STAGE = (0.25, 0.6)  # where targets are drawn, in normalised progress
-BELOW = (0.05, 0.25)  # how far below the target its rung is drawn
+RUNG_GAP = (0.05, 0.25)  # how far below the target its rung is drawn, by default
 BAND = 0.05  # "at the target's stage" and "past it", in normalised progress
 
 
@@ -73,7 +74,7 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     scores: dict[float, list[tuple[float, float]]] = {share: [] for share in args.shares}
     for target in rng.choice(candidates, min(args.goals, len(candidates)), replace=False):
         gap = stage[target] - stage
-        lower = np.flatnonzero((gap >= BELOW[0]) & (gap <= BELOW[1]))
+        lower = np.flatnonzero((gap >= args.rung_gap[0]) & (gap <= args.rung_gap[1]) & (gap > 0))
         near = np.linalg.norm(data["hand"] - data["hand"][target], axis=1) < 0.05
         past = np.flatnonzero(near & (stage > stage[target] + BAND))
         level = np.flatnonzero(near & (np.abs(stage - stage[target]) <= BAND))
@@ -108,6 +109,15 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
 def main() -> None:
     parser = probe_parser(__doc__.split("\n\n")[0], goals=30)
     parser.add_argument("--shares", nargs="+", type=float, default=[0.0, 0.5, 1.0])
+    parser.add_argument(
+        "--rung-gap",
+        nargs=2,
+        type=float,
+        default=list(RUNG_GAP),
+        metavar=("LO", "HI"),
+        help="how far below the target (normalised progress) its rung is drawn; "
+        "near 0 is a top goal that barely bettered the rung below",
+    )
     args, extra = parse_probe_args(parser)
     print(f"{'task':<22} " + "  ".join(f"share {s:<4g} past/at  corr" for s in args.shares))
     for env_name in args.envs:
