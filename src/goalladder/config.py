@@ -132,8 +132,8 @@ class GoalLadderConfig:
     (benchmarks/README.md): past_target_probe.py, a frame past the target beats one at its
     stage 0.33-0.44 of the time plain, 0.47-0.69 at 4; in RL at 8 window-open's seeds read
     1.00, 0.00, 0.87 at 100k where the cpu preset reads 0.07, 0.87, 1.00 (it trades which
-    seed fails, first successes earlier), drawer-open seed 0 0.00 as the preset (its drawer
-    never opened). No preset takes it."""
+    seed fails, first successes earlier), drawer-open's 0.00, 0.87, 0.00 where it reads
+    0.00, 0.67, 0.73. No preset takes it."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4
