@@ -32,11 +32,7 @@ COMPARE_SIZE = 32
 def pick_frames(rule: DiscoveryPicks, frames: np.ndarray, count: int, rng: Generator) -> np.ndarray:
     """Positions in ``frames`` (N, H, W, 3) uint8, an episode in order, of the ``count``
     frames to ask about: drawn uniformly with replacement (paper), or ``diverse``."""
-    if rule == "uniform":
-        return rng.choice(len(frames), size=count)
-    if rule == "diverse":
-        return farthest_point_picks(frames, count)
-    raise ValueError(f"discovery picks must be one of {get_args(DiscoveryPicks)}, got {rule!r}")
+    return pick_episode_rows(rule, np.arange(len(frames)), frames, count, rng)
 
 
 def pick_episode_rows(
@@ -47,11 +43,13 @@ def pick_episode_rows(
     rng: Generator,
 ) -> np.ndarray:
     """Rows of a frame ``store`` to ask about, among an ``episode``'s rows (in its order, a
-    wrapped ring included). The uniform draw is ``pick_frames``'s without reading a frame:
-    a memory-mapped store is read only where the rule looks at the frames."""
+    wrapped ring included). The uniform draw reads no frame: a memory-mapped store is read
+    only where the rule looks at the frames."""
     if rule == "uniform":
         return rng.choice(episode, size=count)
-    return episode[pick_frames(rule, store[episode], count, rng)]
+    if rule == "diverse":
+        return episode[farthest_point_picks(store[episode], count)]
+    raise ValueError(f"discovery picks must be one of {get_args(DiscoveryPicks)}, got {rule!r}")
 
 
 @torch.inference_mode()
