@@ -293,6 +293,59 @@ def test_an_extrapolated_target_is_pushed_past_the_top_goal_away_from_the_rung_b
     np.testing.assert_array_equal(resumed.rung_below, first.frame)
 
 
+def test_the_rung_beaten_in_discovery_stays_when_the_top_goals_alternate(rows):
+    """--goalladder.target-rung beaten: each admitted goal is pushed away from the top goal it
+    beat in discovery, whichever target it replaced; a checkpoint keeps the rungs."""
+    from goalladder.judges.base import Observation
+
+    def make():
+        return make_source(reward_encoder="pixels", target_extrapolation=1.0, target_rung="beaten")
+
+    source = make()
+    replay = filled_replay(source, rows[:60], capacity=60)
+    low, mid, high = np.argsort(replay.progress[:60])[[0, 30, 59]]
+
+    def seen(i):
+        return Observation(frame=replay.frames[i], progress=float(replay.progress[i]))
+
+    source.goals.seed_with([replay.frames[low]], [replay.progress[low]], step=0)
+    (seeded,) = list(source.goals)
+
+    def make_top(candidate):
+        candidate.rating = max(g.rating for g in source.goals) + 100
+
+    source.feedback.run([seen(mid)], step=10)  # the oracle admits it over the seeded goal
+    b = next(c for c in source.goals if c.uid != seeded.uid)
+    make_top(b)
+    source.feedback.run([seen(high)], step=20)  # and this one over b
+    c = next(c for c in source.goals if c.uid not in (seeded.uid, b.uid))
+    beaten = source.feedback.beaten
+    np.testing.assert_array_equal(beaten[b.uid], seeded.frame)
+    np.testing.assert_array_equal(beaten[c.uid], b.frame)
+    assert seeded.uid not in beaten  # a seeded goal climbed over nothing: no push
+
+    make_top(seeded)
+    source.update_target(step=30, replay=replay)
+    assert source.rung_below is None
+    torch.testing.assert_close(source.metric.center, source.features(seeded.frame[None])[0])
+    make_top(c)
+    source.update_target(step=60, replay=replay)
+    make_top(b)  # b takes the top back from c: pushed away from what it beat, not from c
+    source.update_target(step=90, replay=replay)
+    np.testing.assert_array_equal(source.rung_below, seeded.frame)
+    top_features, below = source.features(np.stack([b.frame, seeded.frame]))
+    torch.testing.assert_close(source.metric.center, 2 * top_features - below)
+    resumed = make()
+    resumed.load_state_dict(source.state_dict())
+    assert resumed.feedback.beaten.keys() == beaten.keys()
+    np.testing.assert_array_equal(resumed.rung_below, seeded.frame)
+    # a candidate the buffer no longer holds leaves the rungs at the next session
+    c.rating, source.goals.capacity = -1e9, 2
+    source.goals.prune(step=100)
+    source.feedback.run([], step=100)
+    assert c.uid not in source.feedback.beaten
+
+
 def test_pixels_with_a_consensus_train_and_resume(tmp_path):
     flags = ("--goalladder.reward-encoder", "pixels", "--goalladder.target-goals", "3")
     summary, last = train_cartpole_debug(tmp_path, 300, *flags)

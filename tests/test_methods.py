@@ -95,6 +95,7 @@ def test_method_list_and_unknown_method():
         (["--goalladder.reward-encoder", "dinov2"], "GOALLADDER_DINOV2_WEIGHTS"),
         (["--method", "rl-vlm-f", "--rl-vlm-f.ensemble", "0"], "rl-vlm-f.ensemble"),
         (["--goalladder.reward-gamma", "nan"], "reward-gamma"),
+        (["--goalladder.target-rung", "beaten"], "target-extrapolation"),
         (["--method", "fixed-goal", "--fixed-goal.goals", "11"], "fixed-goal.goals"),
     ],
 )

@@ -134,6 +134,13 @@ class GoalLadderConfig:
     1.00, 0.00, 0.87 at 100k where the cpu preset reads 0.07, 0.87, 1.00 (it trades which
     seed fails, first successes earlier), drawer-open's 0.00, 0.87, 0.00 where it reads
     0.00, 0.67, 0.73. No preset takes it."""
+    target_rung: Literal["replaced", "beaten"] = "replaced"
+    """With --goalladder.target-extrapolation: the rung below the top goal that the target is
+    pushed away from. "replaced": the target the top goal replaced. A top goal that alternates
+    with a rival then has the rival as its rung every other time, and is pushed backwards when
+    the rival is the better of the two. "beaten": the goal discovery judged it nearer the goal
+    than when it entered the buffer, the rung it climbed over (none for a seeded goal: no
+    push). It does not change when the ranking reorders the top of the ladder."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4

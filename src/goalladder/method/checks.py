@@ -40,6 +40,11 @@ def check_goalladder(g: GoalLadderConfig) -> None:
         raise ConfigError(
             f"--goalladder.target-extrapolation must be 0 or more, got {g.target_extrapolation}"
         )
+    if g.target_rung != "replaced" and g.target_extrapolation == 0:
+        raise ConfigError(
+            "--goalladder.target-rung acts only on a pushed target: add "
+            "--goalladder.target-extrapolation (e.g. 8)"
+        )
     if g.target_goals > g.buffer_capacity:
         raise ConfigError("--goalladder.target-goals cannot exceed --goalladder.buffer-capacity")
     if g.reward_encoder in PRETRAINED:

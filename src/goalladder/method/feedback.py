@@ -50,6 +50,9 @@ class FeedbackSession:
         self.deferred = not pool.inline
         self.admitted = 0
         """Observations that entered the buffer through discovery, over the run."""
+        self.beaten: dict[int, np.ndarray] = {}
+        """For each candidate discovery admitted and the buffer still holds: the frame of the
+        top goal it was judged nearer the goal than (the rung it climbed over)."""
         self._asked = 0  # queries submitted over the run: their order of application
         self._held: list[Result] = []  # answers an older checkpoint held, for the next session
 
@@ -59,6 +62,8 @@ class FeedbackSession:
         if self.deferred:
             self._apply(self._held + self.pool.wait_all(), step)
             self._held = []
+        live = {c.uid for c in self.goals}
+        self.beaten = {uid: frame for uid, frame in self.beaten.items() if uid in live}
         for seen in observations:
             # Against the top goal as it stands now: in greedy mode with an inline judge the
             # previous answer may already have replaced it.
@@ -95,21 +100,24 @@ class FeedbackSession:
                 added = self.goals.discovery_outcome(
                     seen.frame, seen.progress, step, answer.verdict
                 )
-                self.admitted += added is not None
+                if added is not None:
+                    self.admitted += 1
+                    self.beaten[added.uid] = query.first.frame
             else:
                 # A no-op for a candidate pruned while its comparison was in flight.
                 self.goals.apply_ranking(uids[0], uids[1], answer.verdict, step=step)
 
     # -- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        """The counters (the answers in flight are the pool's to keep)."""
-        return {"admitted": self.admitted, "asked": self._asked}
+        """The counters and the rungs climbed over (the answers in flight are the pool's)."""
+        return {"admitted": self.admitted, "asked": self._asked, "beaten": self.beaten}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         from goalladder.judges.base import Answer
 
         self.admitted = int(state["admitted"])
         self._asked = int(state.get("asked", 0))
+        self.beaten = {int(uid): frame for uid, frame in state.get("beaten", {}).items()}
         self._held = []
         for entry in state.get("held", []):  # answers held by checkpoints of older versions
             frame = entry["frame"] if entry["frame"] is not None else np.zeros((1, 1, 3), np.uint8)

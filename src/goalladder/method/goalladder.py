@@ -126,7 +126,7 @@ class GoalLadderReward:
             gamma=cfg.reward_gamma, normalisation=cfg.reward_normalisation
         )
         self.target: Candidate | None = None
-        self.rung_below: np.ndarray | None = None  # the frame of the target before this one
+        self.rung_below: np.ndarray | None = None  # what the target is pushed away from
         self.latest_episode: np.ndarray | None = None
         self.relabels = 0
         self._last_vae: dict[str, torch.Tensor] = {}
@@ -219,7 +219,10 @@ class GoalLadderReward:
         self.goals.prune(step=step)
         previous_target = self.target
         self.target = self.goals.top
-        if previous_target is not None and previous_target.uid != self.target.uid:
+        if self.cfg.target_rung == "beaten":
+            beaten = {} if self.feedback is None else self.feedback.beaten
+            self.rung_below = beaten.get(self.target.uid)
+        elif previous_target is not None and previous_target.uid != self.target.uid:
             self.rung_below = previous_target.frame
         others = [c for c in self.goals.ranked() if c is not self.target]
         goal_frames = np.stack([c.frame for c in [self.target, *others][: self.cfg.target_goals]])
