@@ -293,7 +293,7 @@ def test_an_extrapolated_target_is_pushed_past_the_top_goal_away_from_the_rung_b
     np.testing.assert_array_equal(resumed.rung_below, first.frame)
 
 
-def test_the_rung_beaten_in_discovery_stays_when_the_top_goals_alternate(rows):
+def test_the_rung_beaten_in_discovery_stays_when_the_top_goals_alternate(rows, tmp_path):
     """--goalladder.target-rung beaten: each admitted goal is pushed away from the top goal it
     beat in discovery, whichever target it replaced; a checkpoint keeps the rungs."""
     from goalladder.judges.base import Observation
@@ -335,8 +335,11 @@ def test_the_rung_beaten_in_discovery_stays_when_the_top_goals_alternate(rows):
     np.testing.assert_array_equal(source.rung_below, seeded.frame)
     top_features, below = source.features(np.stack([b.frame, seeded.frame]))
     torch.testing.assert_close(source.metric.center, 2 * top_features - below)
+    from goalladder.runs import load_checkpoint, save_checkpoint
+
+    save_checkpoint(tmp_path, {"step": 90, "reward_source": source.state_dict()})
     resumed = make()
-    resumed.load_state_dict(source.state_dict())
+    resumed.load_state_dict(load_checkpoint(tmp_path)["reward_source"])
     assert resumed.feedback.beaten.keys() == beaten.keys()
     np.testing.assert_array_equal(resumed.rung_below, seeded.frame)
     # a candidate the buffer no longer holds leaves the rungs at the next session
