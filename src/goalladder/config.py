@@ -140,7 +140,9 @@ class GoalLadderConfig:
     with a rival then has the rival as its rung every other time, and is pushed backwards when
     the rival is the better of the two. "beaten": the goal discovery judged it nearer the goal
     than when it entered the buffer, the rung it climbed over (none for a seeded goal: no
-    push). It does not change when the ranking reorders the top of the ladder."""
+    push). It does not change when the ranking reorders the top of the ladder. Measured at
+    S = 8 (benchmarks/README.md): drawer-open 0.00, 0.73, 0.00 (first 0.9 at 50k on seed 1)
+    where "replaced" reads 0.00, 0.87, 0.00; window-open seed 0 1.00 as "replaced"."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4
