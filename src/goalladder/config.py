@@ -125,7 +125,7 @@ class GoalLadderConfig:
     over 3 seeds where the VAE latent reads 0.60."""
     target_extrapolation: float = 0.0
     """Beyond the paper (0: off): the target is moved past the top goal, away from the rung
-    below it (the target it replaced), by this share of their difference in the reward's
+    below it (--goalladder.target-rung), by this share of their difference in the reward's
     features: c = g + share (g - g_below). A frame that goes further than the top goal in
     the way it bettered the rung below is then nearer than the top goal itself, where plain
     closeness to one frame pays nothing for going past it (method/goal_metric.py). Measured

@@ -220,8 +220,7 @@ class GoalLadderReward:
         previous_target = self.target
         self.target = self.goals.top
         if self.cfg.target_rung == "beaten":
-            beaten = {} if self.feedback is None else self.feedback.beaten
-            self.rung_below = beaten.get(self.target.uid)
+            self.rung_below = self.feedback.beaten.get(self.target.uid) if self.feedback else None
         elif previous_target is not None and previous_target.uid != self.target.uid:
             self.rung_below = previous_target.frame
         others = [c for c in self.goals.ranked() if c is not self.target]
