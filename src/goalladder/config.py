@@ -51,9 +51,10 @@ class EnvConfig:
     minus the object's distance to its goal; shaped (Metaworld only, beyond the paper), the
     task's dense reward of the state, which also grows as the gripper nears the object
     before the object moves, as B-Pref's teachers read a task's true reward. Measured
-    (benchmarks/README.md, drawer-open seed 0, 100k): with shaped the ladder climbed to the
-    gripper at the handle, which distance cannot rank, but success stayed 0.0 throughout
-    (with rank normalisation as well, where the policy followed it to the handle)."""
+    (benchmarks/notes/metaworld-runs.md, drawer-open seed 0, 100k): with shaped the ladder
+    climbed to the gripper at the handle, which distance cannot rank, but success stayed 0.0
+    throughout (with rank normalisation as well, where the policy followed it to the
+    handle)."""
     fast_render: bool | None = None
     """No shadows, reflections or multisampling; None: on when there is no GPU."""
 
@@ -142,7 +143,8 @@ class GoalLadderConfig:
     than when it entered the buffer, the rung it climbed over (none for a seeded goal: no
     push). It does not change when the ranking reorders the top of the ladder. Measured at
     S = 8 (benchmarks/README.md): drawer-open 0.00, 0.73, 0.00 (first 0.9 at 50k on seed 1)
-    where "replaced" reads 0.00, 0.87, 0.00; window-open seed 0 1.00 as "replaced"."""
+    where "replaced" reads 0.00, 0.87, 0.00; window-open 1.00, 0.00, 1.00 where it reads
+    1.00, 0.00, 0.87 and the cpu preset 0.07, 0.87, 1.00."""
     latent_dim: int = 16
     """Width of the VAE latent (paper: 16)."""
     vae_lr: float = 1e-4
@@ -198,7 +200,7 @@ class TrainConfig:
     exploration goes on while the learned reward has nothing to point at yet. Measured on
     drawer-open (seed 0, pixels consensus of 5, exponent 5): at 0.05 the drawer was opened
     more than 2 cm in 126 frames over 48k steps, against 40 over 25k in the run without it
-    (exponent 20); success stayed 0 in both (benchmarks/README.md)."""
+    (exponent 20); success stayed 0 in both (benchmarks/notes/metaworld-runs.md)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     entropy_scale: Literal["raw", "per-dimension"] = "raw"
@@ -330,7 +332,7 @@ def preset_config(env_name: str, method: str = "goalladder", preset: Preset = "c
         if not gym:
             # PEBBLE's state-entropy pre-training, as the paper runs Metaworld: on
             # drawer-close it was the one change that made a learned success hold for
-            # several evaluations (benchmarks/README.md).
+            # several evaluations (benchmarks/notes/metaworld-runs.md).
             cfg.pretrain_steps = 9000
             # Beyond the paper: closeness on the frame's pixels averaged over 16x16 cells,
             # each cell weighted by the judge's own answers, as a rank over the replay. The

@@ -6,11 +6,11 @@ not drift as the VAE keeps training, and reward concentrates near the target.
 
 Min-max bounds come from the two extreme frames, so the bulk of the closeness can still move
 when the encoder is refreshed: with gamma = 20 the mean reward over a replay was seen to swing
-tenfold from one refresh to the next (benchmarks/README.md). The ``rank`` normalisation
-instead takes the closeness of a distance as the share of the replay's frames that are at
-least as far from the target: it depends only on the order of the distances, so a refreshed
-encoder changes which frames are near, never the reward's scale (its mean over the replay is
-1/(gamma + 1)).
+tenfold from one refresh to the next (benchmarks/notes/metaworld-runs.md). The ``rank``
+normalisation instead takes the closeness of a distance as the share of the replay's frames
+that are at least as far from the target: it depends only on the order of the distances, so a
+refreshed encoder changes which frames are near, never the reward's scale (its mean over the
+replay is 1/(gamma + 1)).
 """
 
 from __future__ import annotations
