@@ -4,13 +4,14 @@ The paper's reward is -||psi(o) - psi(o*)||. In practice it min-max normalises t
 [0, 1] (nearer is higher) and raises it to the power gamma = 20, so that the reward's scale does
 not drift as the VAE keeps training, and reward concentrates near the target.
 
-Min-max bounds come from the two extreme frames, so the bulk of the closeness can still move
-when the encoder is refreshed: with gamma = 20 the mean reward over a replay was seen to swing
-tenfold from one refresh to the next (benchmarks/notes/metaworld-runs.md). The ``rank``
-normalisation instead takes the closeness of a distance as the share of the replay's frames
-that are at least as far from the target: it depends only on the order of the distances, so a
-refreshed encoder changes which frames are near, never the reward's scale (its mean over the
-replay is 1/(gamma + 1)).
+Min-max bounds come from the two extreme frames, so the bulk of the closeness depends on where
+the other frames sit between them, which moves as the encoder is refreshed: with gamma = 20
+the mean reward over drawer-close's replay fell from 0.04-0.1 at 5k steps to 0.0001-0.0009 by
+30k (benchmarks/notes/reward.md, "What reward the agent saw"). The ``rank`` normalisation
+instead takes the closeness of a distance as the share of the replay's frames that are at
+least as far from the target: it depends only on the order of the distances, so a refreshed
+encoder changes which frames are near, never the reward's scale (its mean over the replay is
+1/(gamma + 1)).
 """
 
 from __future__ import annotations
