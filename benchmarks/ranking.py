@@ -21,6 +21,8 @@ the agent has reached so far, in [0, 1]. Methods:
 
 - ``elo-uniform``: the paper (ELO, uniformly sampled ranking pairs);
 - ``elo-top-rivals``: ELO, ranking pairs spent on the top goal against its rivals;
+- ``...-top-entry``: either, a discovery winner entering at the top goal's rating rather than
+  the mean (``--goalladder.entry-rating top``);
 - ``greedy``: the paper's "no ELO" ablation (a discovery win replaces the target), M queries
   a session, so half the queries of the ELO methods;
 - ``greedy-same-budget``: greedy with 2M discovery queries a session, the ELO methods' budget.
@@ -44,7 +46,14 @@ from goalladder.method.feedback import FeedbackSession
 from goalladder.method.goal_buffer import GoalBuffer
 from goalladder.runs import git_commit
 
-METHODS = ("elo-uniform", "elo-top-rivals", "greedy", "greedy-same-budget")
+METHODS = (
+    "elo-uniform",
+    "elo-top-rivals",
+    "elo-uniform-top-entry",
+    "elo-top-rivals-top-entry",
+    "greedy",
+    "greedy-same-budget",
+)
 TEACHERS: dict[str, TeacherConfig] = {
     "mistake 0": TeacherConfig(preset="mistake", mistake_rate=0.0),
     "mistake 0.1": TeacherConfig(preset="mistake", mistake_rate=0.1),
@@ -119,7 +128,8 @@ def run_method(
     buffer = GoalBuffer(
         capacity=schedule.capacity,
         greedy=greedy,
-        pair_selection="top-rivals" if method == "elo-top-rivals" else "uniform",
+        pair_selection="top-rivals" if method.startswith("elo-top-rivals") else "uniform",
+        entry_rating="top" if method.endswith("top-entry") else "mean",
         seed=seed,
     )
     m = schedule.queries_per_feedback

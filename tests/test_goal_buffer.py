@@ -58,6 +58,22 @@ def test_discovery_admits_a_winner_at_mean_rating_without_making_it_top():
     assert buffer.top.uid == 1
 
 
+def test_top_entry_rates_a_winner_as_the_top_so_one_ranking_game_decides():
+    buffer = seeded(3, entry_rating="top")
+    buffer.apply_ranking(1, 2, Verdict.FIRST)  # top 1016
+    admitted = buffer.discovery_outcome(frame(7), 0.7, 100, Verdict.SECOND)
+    assert admitted is not None
+    assert admitted.rating == pytest.approx(1016.0)
+    assert buffer.top.uid == 1  # a tie keeps the earlier goal on top
+    buffer.apply_ranking(admitted.uid, 0, Verdict.FIRST)
+    assert buffer.top is admitted
+    restored = GoalBuffer()
+    restored.load_state_dict(buffer.state_dict())
+    assert restored.entry_rating == "top"
+    with pytest.raises(ValueError, match="entry_rating"):
+        GoalBuffer(entry_rating="best")  # type: ignore[arg-type]
+
+
 def test_greedy_winner_replaces_top_at_once_and_no_ranking_happens():
     buffer = seeded(3, greedy=True)
     winner = buffer.discovery_outcome(frame(7), 0.7, 100, Verdict.SECOND)

@@ -79,6 +79,11 @@ class GoalLadderConfig:
     """T of the rating update."""
     pair_selection: Literal["uniform", "top-rivals"] = "uniform"
     """Ranking pairs: uniform (paper) or the top goal against its closest rivals."""
+    entry_rating: Literal["mean", "top"] = "mean"
+    """Rating a discovery winner enters the buffer at: the mean of the candidates' (paper), or
+    the top goal's, the one it was judged nearer the goal than (beyond the paper): its first
+    ranking win then makes it the top goal, where from the mean it needs a run of wins
+    (method/goal_buffer.py; measured by benchmarks/ranking.py and in RL, benchmarks/README.md)."""
     discovery_picks: Literal["uniform", "diverse"] = "uniform"
     """Frames of the latest episode compared with the top goal: M drawn uniformly (paper),
     or diverse, the M that cover the episode best in pixels, the first the one that changed

@@ -3,9 +3,10 @@
 A buffer starts with random observations (Algorithm 1). Every K steps a feedback session
 (method/feedback.py) compares a few recent observations with the top goal: an observation the
 judge finds closer to the task's goal enters the buffer at the mean rating of the candidates
-already there. It then compares pairs of candidates and moves their ratings by ELO. Every L
-steps the lowest-rated candidates are pruned back to ``capacity`` and the top goal becomes the
-RL target. Between prunes the buffer may hold more than ``capacity`` candidates, as in the paper.
+already there (beyond the paper, ``entry_rating="top"``: at the top goal's). It then compares
+pairs of candidates and moves their ratings by ELO. Every L steps the lowest-rated candidates
+are pruned back to ``capacity`` and the top goal becomes the RL target. Between prunes the
+buffer may hold more than ``capacity`` candidates, as in the paper.
 
 ``greedy=True`` is the paper's "no ELO" ablation: whichever observation beats the top goal
 becomes the top goal at once and no ranking comparisons are made.
@@ -24,6 +25,7 @@ from goalladder.judges.base import Observation, Verdict
 from goalladder.method.elo import ELO_SCALE, ELO_STEP, elo_update, outcome_of_first
 
 PairSelection = Literal["uniform", "top-rivals"]
+EntryRating = Literal["mean", "top"]
 
 
 @dataclass(eq=False)  # identity, not a comparison of frames
@@ -73,6 +75,7 @@ class GoalBuffer:
         elo_step: float = ELO_STEP,
         no_decision_as_draw: bool = False,
         explore_rate: float = 0.2,
+        entry_rating: EntryRating = "mean",
     ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1, got {capacity}")
@@ -82,6 +85,10 @@ class GoalBuffer:
             )
         if not 0.0 <= explore_rate <= 1.0:
             raise ValueError(f"explore_rate must be in [0, 1], got {explore_rate}")
+        if entry_rating not in get_args(EntryRating):
+            raise ValueError(
+                f"entry_rating must be one of {get_args(EntryRating)}, got {entry_rating!r}"
+            )
         self.capacity = capacity
         self.initial_rating = initial_rating
         self.greedy = greedy
@@ -90,6 +97,7 @@ class GoalBuffer:
         self.elo_step = elo_step
         self.no_decision_as_draw = no_decision_as_draw
         self.explore_rate = explore_rate
+        self.entry_rating: EntryRating = entry_rating
         self._candidates: list[Candidate] = []  # insertion order
         self._next_uid = 0
         self._step = 0  # latest environment step the buffer was told about
@@ -152,13 +160,17 @@ class GoalBuffer:
         The candidate enters only when the judge says it is closer to the goal (``SECOND``);
         "top is better" and "no decision" both discard it. In greedy mode the winner is
         rated one ELO step above the old top, so it becomes the target at once (and the
-        ratings record the order of succession).
+        ratings record the order of succession). Otherwise it enters at the mean rating
+        (paper), or with ``entry_rating="top"`` at the top goal's: it has just beaten that
+        goal, so its first ranking win makes it the top, its first loss takes it below.
         """
         self._step = max(self._step, step)
         if verdict != Verdict.SECOND:
             return None
         if self.greedy:
             return self._insert(candidate_frame, progress, step, self.top.rating + self.elo_step)
+        if self.entry_rating == "top":
+            return self._insert(candidate_frame, progress, step, self.top.rating)
         return self.add(candidate_frame, progress, step)
 
     def _insert(self, frame: np.ndarray, progress: float, step: int, rating: float) -> Candidate:
@@ -272,6 +284,7 @@ class GoalBuffer:
             "elo_step": self.elo_step,
             "no_decision_as_draw": self.no_decision_as_draw,
             "explore_rate": self.explore_rate,
+            "entry_rating": self.entry_rating,
             "next_uid": self._next_uid,
             "step": self._step,
             "rng_state": json.dumps(self._rng.bit_generator.state),
@@ -299,6 +312,10 @@ class GoalBuffer:
         self.elo_step = float(state["elo_step"])
         self.no_decision_as_draw = bool(state["no_decision_as_draw"])
         self.explore_rate = float(state["explore_rate"])
+        entry_rating = str(state.get("entry_rating", "mean"))  # checkpoints before the option
+        if entry_rating not in get_args(EntryRating):
+            raise ValueError(f"unknown entry_rating {entry_rating!r} in state")
+        self.entry_rating = entry_rating  # type: ignore[assignment]
         self._next_uid = int(state["next_uid"])
         self._step = int(state["step"])
         self._rng = np.random.default_rng()

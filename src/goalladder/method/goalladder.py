@@ -94,9 +94,8 @@ class GoalLadderReward:
         elif cfg.reward_encoder == "clip" or cfg.reward_encoder == "dinov2":
             from goalladder.models.encoders import frame_encoder_weights, load_frame_encoder
 
-            kind = cfg.reward_encoder
-            weights = frame_encoder_weights(kind, cfg.encoder_weights)
-            self.pretrained = load_frame_encoder(kind, weights, device)
+            weights = frame_encoder_weights(cfg.reward_encoder, cfg.encoder_weights)
+            self.pretrained = load_frame_encoder(cfg.reward_encoder, weights, device)
             self.latent_dim = int(self.pretrained.feature_dim)
         else:
             self.latent_dim = 0
@@ -111,6 +110,7 @@ class GoalLadderReward:
             elo_scale=cfg.elo_scale,
             elo_step=cfg.elo_step,
             no_decision_as_draw=cfg.no_decision_as_draw,
+            entry_rating=cfg.entry_rating,
         )
         self.answers = AnswerLog() if cfg.metric_from_answers else None
         self.feedback = (
