@@ -83,7 +83,9 @@ class GoalLadderConfig:
     """Rating a discovery winner enters the buffer at: the mean of the candidates' (paper), or
     the top goal's, the one it was judged nearer the goal than (beyond the paper): its first
     ranking win then makes it the top goal, where from the mean it needs a run of wins
-    (method/goal_buffer.py; measured by benchmarks/ranking.py and in RL, benchmarks/README.md)."""
+    (method/goal_buffer.py). benchmarks/ranking.py, vlm-like teacher: a rare peak held 0.36
+    of the way against the mean's 0.70, as greedy's 0.32: a frame let in by a wrong answer
+    takes the top with one lucky game. No preset takes it."""
     discovery_picks: Literal["uniform", "diverse"] = "uniform"
     """Frames of the latest episode compared with the top goal: M drawn uniformly (paper),
     or diverse, the M that cover the episode best in pixels, the first the one that changed
