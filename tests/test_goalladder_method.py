@@ -235,6 +235,13 @@ def test_greedy_and_capacity_ablations_run(tmp_path):
         assert summary["steps"] == 250
 
 
+def test_the_buffer_takes_its_ranking_options_from_the_config():
+    source = make_source(pair_selection="top-rivals", entry_rating="top")
+    assert source.goals.pair_selection == "top-rivals"
+    assert source.goals.entry_rating == "top"
+    assert make_source().goals.entry_rating == "mean"  # the paper's
+
+
 def test_a_spent_budget_stops_queries_and_training_goes_on(tmp_path, capsys):
     summary, last = train_cartpole_debug(tmp_path, 400, "--judge.max-queries", "5")
     assert summary["steps"] == 400
