@@ -78,7 +78,9 @@ class GoalLadderConfig:
     elo_step: float = 32.0
     """T of the rating update."""
     pair_selection: Literal["uniform", "top-rivals"] = "uniform"
-    """Ranking pairs: uniform (paper) or the top goal against its closest rivals."""
+    """Ranking pairs: uniform (paper) or the top goal against its closest rivals. Holds a rare
+    far-reaching frame as target in ~90% of seeds against ~55% (benchmarks/ranking.py); in RL
+    on window-open (cpu preset, 3 seeds) 0.42 ± 0.42 against 0.64 ± 0.41. No preset takes it."""
     entry_rating: Literal["mean", "top"] = "mean"
     """Rating a discovery winner enters the buffer at: the mean of the candidates' (paper), or
     the top goal's, the one it was judged nearer the goal than (beyond the paper): its first
