@@ -28,6 +28,13 @@ PairSelection = Literal["uniform", "top-rivals"]
 EntryRating = Literal["mean", "top"]
 
 
+def _check_choice(name: str, value: str, choices: Any) -> Any:
+    """``value`` if it is one of the Literal ``choices``, else a ValueError naming ``name``."""
+    if value not in get_args(choices):
+        raise ValueError(f"{name} must be one of {get_args(choices)}, got {value!r}")
+    return value
+
+
 @dataclass(eq=False)  # identity, not a comparison of frames
 class Candidate:
     frame: np.ndarray  # (H, W, 3) uint8
@@ -79,16 +86,10 @@ class GoalBuffer:
     ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1, got {capacity}")
-        if pair_selection not in get_args(PairSelection):
-            raise ValueError(
-                f"pair_selection must be one of {get_args(PairSelection)}, got {pair_selection!r}"
-            )
+        _check_choice("pair_selection", pair_selection, PairSelection)
+        _check_choice("entry_rating", entry_rating, EntryRating)
         if not 0.0 <= explore_rate <= 1.0:
             raise ValueError(f"explore_rate must be in [0, 1], got {explore_rate}")
-        if entry_rating not in get_args(EntryRating):
-            raise ValueError(
-                f"entry_rating must be one of {get_args(EntryRating)}, got {entry_rating!r}"
-            )
         self.capacity = capacity
         self.initial_rating = initial_rating
         self.greedy = greedy
@@ -304,18 +305,17 @@ class GoalBuffer:
         self.capacity = int(state["capacity"])
         self.initial_rating = float(state["initial_rating"])
         self.greedy = bool(state["greedy"])
-        pair_selection = str(state["pair_selection"])
-        if pair_selection not in get_args(PairSelection):
-            raise ValueError(f"unknown pair_selection {pair_selection!r} in state")
-        self.pair_selection = pair_selection  # type: ignore[assignment]
+        self.pair_selection = _check_choice(
+            "pair_selection", str(state["pair_selection"]), PairSelection
+        )
         self.elo_scale = float(state["elo_scale"])
         self.elo_step = float(state["elo_step"])
         self.no_decision_as_draw = bool(state["no_decision_as_draw"])
         self.explore_rate = float(state["explore_rate"])
-        entry_rating = str(state.get("entry_rating", "mean"))  # checkpoints before the option
-        if entry_rating not in get_args(EntryRating):
-            raise ValueError(f"unknown entry_rating {entry_rating!r} in state")
-        self.entry_rating = entry_rating  # type: ignore[assignment]
+        # checkpoints written before the option hold no entry rating: the paper's mean
+        self.entry_rating = _check_choice(
+            "entry_rating", str(state.get("entry_rating", "mean")), EntryRating
+        )
         self._next_uid = int(state["next_uid"])
         self._step = int(state["step"])
         self._rng = np.random.default_rng()
