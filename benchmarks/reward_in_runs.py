@@ -43,7 +43,7 @@ from goalladder.errors import ConfigError
 from goalladder.evaluation import render_frame
 from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric
-from goalladder.report.plots import pyplot, run_curve
+from goalladder.report.plots import pyplot, run_curve, thousands
 from goalladder.runner import build_agent, build_reward_source, make_env_of
 from goalladder.runs import git_commit, write_json_atomic
 
@@ -178,6 +178,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     axes[1].set_title("its correlation with true progress", fontsize=9)
     for ax in axes:
         ax.set_xlabel("environment step", fontsize=8)
+        ax.xaxis.set_major_formatter(thousands())
         ax.grid(alpha=0.3)
     handles = [plt.Line2D([], [], color=colours[t], label=t) for t in tasks]
     fig.legend(handles=handles, loc="lower center", ncol=len(tasks), fontsize=8, frameon=False)

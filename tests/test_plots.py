@@ -16,6 +16,7 @@ from goalladder.report.plots import (
     plot_runs_grid,
     run_curve,
     save_target_strip,
+    thousands,
     value_at,
 )
 
@@ -66,6 +67,11 @@ def test_a_curve_kept_only_in_the_results_is_drawn(tmp_path: Path) -> None:
     plot_runs_grid({"goalladder": [empty]}, blank)
     with Image.open(drawn) as a, Image.open(blank) as b:
         assert a.size == b.size and a.tobytes() != b.tobytes()
+
+
+def test_step_ticks_read_in_thousands():
+    label = thousands()
+    assert [label(x, 0) for x in (0, 2500, 100_000, 150_000)] == ["0", "2.5k", "100k", "150k"]
 
 
 def test_value_at_holds_the_last_value():

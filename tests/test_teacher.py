@@ -1,10 +1,11 @@
 import math
+from typing import get_args
 
 import numpy as np
 import pytest
 
 from goalladder.judges.base import Judge, Observation, Query, Verdict
-from goalladder.judges.simulated import PRESETS, SimulatedTeacher, TeacherConfig
+from goalladder.judges.simulated import PRESETS, SimulatedTeacher, TeacherConfig, TeacherPreset
 
 N = 20_000
 FRAME = np.zeros((2, 2, 3), dtype=np.uint8)
@@ -154,6 +155,13 @@ def test_overrides_replace_the_preset_values():
 def test_invalid_settings_are_rejected(kwargs):
     with pytest.raises(ValueError):
         TeacherConfig(**kwargs)
+
+
+def test_unknown_preset_error_names_every_preset():
+    assert tuple(PRESETS) == get_args(TeacherPreset)  # the check reads the Literal
+    expected = r"preset must be one of oracle, mistake, .*, vlm-like, got 'bogus'"
+    with pytest.raises(ValueError, match=expected):
+        TeacherConfig(preset="bogus")  # type: ignore[arg-type]
 
 
 def test_same_seed_same_answers_and_state_round_trip():

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import Any, get_args
+
 
 class ConfigError(ValueError):
     """A configuration that cannot run (one-line message)."""
@@ -11,3 +13,12 @@ class ConfigError(ValueError):
 class RunHalted(RuntimeError):
     """A run that had to stop mid-way (a full or unwritable run directory, a diverged
     update): one line, exit status 1, and the last good checkpoint kept for a rerun."""
+
+
+def check_choice(name: str, value: object, choices: Any) -> Any:
+    """``value`` if it is one of the options of the Literal type ``choices``, else a
+    ValueError naming ``name`` and the options."""
+    options = get_args(choices)
+    if value not in options:
+        raise ValueError(f"{name} must be one of {', '.join(options)}, got {value!r}")
+    return value

@@ -8,20 +8,18 @@ from typing import Literal
 import gymnasium as gym
 
 from goalladder.envs.wrappers import TaskWrapper, check_frame_size
+from goalladder.errors import check_choice
 
 Progress = Literal["distance", "shaped"]
 """What a task's ground-truth ``progress`` measures: distance, minus the task's own distance
 to success; shaped (Metaworld only), the task's dense reward of the state, which also pays
 the gripper for nearing the object (metaworld_tasks.py)."""
-PROGRESS_KINDS: tuple[Progress, ...] = ("distance", "shaped")
 SHAPED_PROGRESS_SCALE = 10.0  # Metaworld's dense rewards lie in [0, 10]
 
 
 def check_progress_kind(progress: str) -> None:
-    """Raise ValueError unless ``progress`` is one of `PROGRESS_KINDS`."""
-    if progress not in PROGRESS_KINDS:
-        kinds = ", ".join(PROGRESS_KINDS)
-        raise ValueError(f"progress must be one of {kinds}, got {progress!r}")
+    """Raise ValueError unless ``progress`` is one of the `Progress` kinds."""
+    check_choice("progress", progress, Progress)
 
 
 @dataclass(frozen=True)

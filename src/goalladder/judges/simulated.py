@@ -33,10 +33,11 @@ import json
 import math
 import threading
 from dataclasses import dataclass, fields
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
 import numpy as np
 
+from goalladder.errors import check_choice
 from goalladder.judges.base import Answer, Query, Verdict
 
 TeacherPreset = Literal["oracle", "mistake", "noisy", "equal", "skip", "vlm-like"]
@@ -87,8 +88,7 @@ class TeacherConfig:
     (None: the task's typical progress span when the trainer sets the teacher up, else 1)."""
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
-            raise ValueError(f"preset must be one of {get_args(TeacherPreset)}, got {self.preset}")
+        check_choice("preset", self.preset, TeacherPreset)
         if self.progress_scale is not None and not self.progress_scale > 0:
             raise ValueError(f"progress_scale must be positive, got {self.progress_scale}")
         values = self.resolved()

@@ -15,12 +15,14 @@ Nothing here reads ground truth; the picks depend on the frames only (no random 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal, get_args
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from numpy.random import Generator
+
+from goalladder.errors import check_choice
 
 if TYPE_CHECKING:
     from goalladder.rl.replay import FrameStore
@@ -45,11 +47,10 @@ def pick_episode_rows(
     """Rows of a frame ``store`` to ask about, among an ``episode``'s rows (in its order, a
     wrapped ring included). The uniform draw reads no frame: a memory-mapped store is read
     only where the rule looks at the frames."""
+    check_choice("discovery picks", rule, DiscoveryPicks)
     if rule == "uniform":
         return rng.choice(episode, size=count)
-    if rule == "diverse":
-        return episode[farthest_point_picks(store[episode], count)]
-    raise ValueError(f"discovery picks must be one of {get_args(DiscoveryPicks)}, got {rule!r}")
+    return episode[farthest_point_picks(store[episode], count)]
 
 
 @torch.inference_mode()

@@ -17,22 +17,16 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
 import numpy as np
 
+from goalladder.errors import check_choice
 from goalladder.judges.base import Observation, Verdict
 from goalladder.method.elo import ELO_SCALE, ELO_STEP, elo_update, outcome_of_first
 
 PairSelection = Literal["uniform", "top-rivals"]
 EntryRating = Literal["mean", "top"]
-
-
-def _check_choice(name: str, value: str, choices: Any) -> Any:
-    """``value`` if it is one of the Literal ``choices``, else a ValueError naming ``name``."""
-    if value not in get_args(choices):
-        raise ValueError(f"{name} must be one of {get_args(choices)}, got {value!r}")
-    return value
 
 
 @dataclass(eq=False)  # identity, not a comparison of frames
@@ -86,8 +80,8 @@ class GoalBuffer:
     ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1, got {capacity}")
-        _check_choice("pair_selection", pair_selection, PairSelection)
-        _check_choice("entry_rating", entry_rating, EntryRating)
+        check_choice("pair_selection", pair_selection, PairSelection)
+        check_choice("entry_rating", entry_rating, EntryRating)
         if not 0.0 <= explore_rate <= 1.0:
             raise ValueError(f"explore_rate must be in [0, 1], got {explore_rate}")
         self.capacity = capacity
@@ -305,7 +299,7 @@ class GoalBuffer:
         self.capacity = int(state["capacity"])
         self.initial_rating = float(state["initial_rating"])
         self.greedy = bool(state["greedy"])
-        self.pair_selection = _check_choice(
+        self.pair_selection = check_choice(
             "pair_selection", str(state["pair_selection"]), PairSelection
         )
         self.elo_scale = float(state["elo_scale"])
@@ -313,7 +307,7 @@ class GoalBuffer:
         self.no_decision_as_draw = bool(state["no_decision_as_draw"])
         self.explore_rate = float(state["explore_rate"])
         # checkpoints written before the option hold no entry rating: the paper's mean
-        self.entry_rating = _check_choice(
+        self.entry_rating = check_choice(
             "entry_rating", str(state.get("entry_rating", "mean")), EntryRating
         )
         self._next_uid = int(state["next_uid"])

@@ -28,10 +28,12 @@ def pyplot() -> ModuleType:
     return plt
 
 
-def _thousands() -> Any:
+def thousands() -> Any:
+    """A tick formatter writing steps in thousands (100k, not 100000): full numbers of six
+    digits run into each other along a small panel's axis."""
     from matplotlib.ticker import FuncFormatter
 
-    return FuncFormatter(lambda x, _: f"{x / 1000:g}k")
+    return FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0")
 
 
 def save_goal_buffer_picture(
@@ -96,6 +98,7 @@ def save_rating_plot(history: Iterable[tuple[int, int, float]], path: Path) -> N
         steps, ratings = zip(*points, strict=True)
         ax.plot(steps, ratings, lw=1, drawstyle="steps-post", label=f"#{uid}")
     ax.set_xlabel("environment step")
+    ax.xaxis.set_major_formatter(thousands())
     ax.set_ylabel("ELO rating")
     ax.set_title("candidate goal ratings")
     ax.grid(alpha=0.3)
@@ -201,6 +204,7 @@ def plot_learning_curves(
         for label, curves in runs.items():
             _draw_mean_band(ax, label, curves, key, colours[label])
         ax.set_xlabel("environment step")
+        ax.xaxis.set_major_formatter(thousands())
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -233,7 +237,7 @@ def plot_task_grid(
         ax.set_title(task, fontsize=9)
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
-        ax.xaxis.set_major_formatter(_thousands())
+        ax.xaxis.set_major_formatter(thousands())
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc="upper left")
     _save_grid(fig, axes, key, title, path)
@@ -266,7 +270,7 @@ def plot_runs_grid(
         if len(runs[label]) > 1:
             ax.legend(fontsize=6, loc="lower right")
     for index, ax in enumerate(axes.flat[: len(labels)]):
-        ax.xaxis.set_major_formatter(_thousands())
+        ax.xaxis.set_major_formatter(thousands())
         ax.tick_params(labelsize=7)
         if index + columns >= len(labels):  # nothing drawn below: this panel shows the axis
             ax.tick_params(labelbottom=True)
