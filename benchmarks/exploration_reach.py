@@ -14,6 +14,9 @@ With ``--pretrain TASK...`` it first produces the runs it reads: the pre-trainin
 are kept):
 
     python benchmarks/exploration_reach.py --pretrain drawer-open window-open --seeds 0 1
+
+``--pretrain-steps N`` sets the state-entropy steps (the preset's 9,000 otherwise); such runs
+go under a folder named for the scale and the steps, e.g. ``raw-29000``.
 """
 
 from __future__ import annotations
@@ -69,23 +72,40 @@ def run_figures(run_dir: Path) -> dict[str, Any]:
     return row
 
 
-def pretrain_runs(tasks: list[str], seeds: list[int], root: Path, workers: int) -> list[Path]:
-    """Train the pre-training phase of each task, entropy scale and seed (kept if finished)."""
+def pretrain_jobs(
+    tasks: list[str],
+    seeds: list[int],
+    scales: list[str],
+    root: Path,
+    pretrain_steps: int | None,
+) -> list[tuple[Path, list[str]]]:
+    """The run directory and command line of the pre-training phase of each task, entropy
+    scale and seed."""
     jobs: list[tuple[Path, list[str]]] = []
     for task in tasks:
         preset = preset_config(task, "oracle", "cpu")
-        steps = str(preset.seed_steps + preset.pretrain_steps)  # the pre-training, no more
-        for entropy_scale in SCALES:
+        entropy_steps = preset.pretrain_steps if pretrain_steps is None else pretrain_steps
+        steps = str(preset.seed_steps + entropy_steps)  # the pre-training, no more
+        for entropy_scale in scales:
+            folder = entropy_scale  # the preset's steps; other counts get their own folder
+            if pretrain_steps is not None:
+                folder = f"{entropy_scale}-{pretrain_steps}"
             for seed in seeds:
-                run_dir = root / task / entropy_scale / f"seed{seed}"
+                run_dir = root / task / folder / f"seed{seed}"
                 argv = [
                     sys.executable, "-m", "goalladder.cli", "train", "--env", task,
                     "--method", "oracle", "--preset", "cpu", "--seed", str(seed),
                     "--entropy-scale", entropy_scale, "--run-dir", str(run_dir),
+                    "--pretrain-steps", str(entropy_steps),
                     "--torch-threads", "1", "--no-progress-bar", "--no-eval-video",
                     "--steps", steps, "--eval-every", steps, "--eval-episodes", "1",
                 ]  # fmt: skip
                 jobs.append((run_dir, argv))
+    return jobs
+
+
+def pretrain_runs(jobs: list[tuple[Path, list[str]]], workers: int) -> list[Path]:
+    """Train each pre-training job (a finished run is kept, as a rerun resumes it)."""
 
     def run(job: tuple[Path, list[str]]) -> Path:
         run_dir, argv = job
@@ -101,6 +121,10 @@ def main() -> None:
     parser.add_argument("runs", nargs="*", type=Path)
     parser.add_argument("--pretrain", nargs="+", default=[], metavar="TASK")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument(
+        "--pretrain-steps", type=int, default=None, help="state-entropy steps (preset's: 9,000)"
+    )
+    parser.add_argument("--scales", nargs="+", choices=SCALES, default=list(SCALES))
     parser.add_argument("--root", type=Path, default=Path("runs/exploration"))
     parser.add_argument("--workers", type=int, default=2, help="runs side by side")
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -108,7 +132,11 @@ def main() -> None:
     unknown = [t for t in args.pretrain if ENV_SPECS.get(t) is None or ENV_SPECS[t].suite == "gym"]
     if unknown:
         parser.error(f"not a Metaworld task: {', '.join(unknown)}")
-    runs = [*args.runs, *pretrain_runs(args.pretrain, args.seeds, args.root, args.workers)]
+    if args.pretrain_steps is not None and args.pretrain_steps < 0:
+        parser.error(f"--pretrain-steps must be >= 0, got {args.pretrain_steps}")
+    jobs = pretrain_jobs(args.pretrain, args.seeds, args.scales, args.root, args.pretrain_steps)
+    produced = pretrain_runs(jobs, args.workers)
+    runs = [*args.runs, *produced]
     if not runs:
         parser.error("give run directories, or tasks to --pretrain")
     rows = [run_figures(run_dir) for run_dir in runs]

@@ -40,8 +40,9 @@ import gymnasium as gym
 import numpy as np
 
 from goalladder.envs.mesh_lod import cell_for_frame_size, coarse_render_model, sync_visual_fields
-from goalladder.envs.registry import Progress, check_progress_kind
+from goalladder.envs.registry import Progress
 from goalladder.envs.wrappers import Measurement
+from goalladder.errors import check_choice
 from goalladder.headless import choose_gl_backend
 
 choose_gl_backend()  # again, in case the package was imported in an unusual order
@@ -103,7 +104,7 @@ class MetaworldTask(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray])
         fast_render: bool | None = None,
         progress: Progress = "distance",
     ) -> None:
-        check_progress_kind(progress)
+        check_choice("progress", progress, Progress)
         self.progress_kind: Progress = progress
         env_id = f"{name}-v3"
         if env_id not in ALL_V3_ENVIRONMENTS:

@@ -17,11 +17,6 @@ the gripper for nearing the object (metaworld_tasks.py)."""
 SHAPED_PROGRESS_SCALE = 10.0  # Metaworld's dense rewards lie in [0, 10]
 
 
-def check_progress_kind(progress: str) -> None:
-    """Raise ValueError unless ``progress`` is one of the `Progress` kinds."""
-    check_choice("progress", progress, Progress)
-
-
 @dataclass(frozen=True)
 class EnvSpec:
     """One task: how to build it and how the paper words its goal (appendix B)."""
@@ -46,7 +41,7 @@ class EnvSpec:
 
     def check_progress(self, progress: str) -> None:
         """Raise ValueError unless this task can measure ``progress`` of that kind."""
-        check_progress_kind(progress)
+        check_choice("progress", progress, Progress)
         if progress != "distance" and self.suite != "metaworld":
             raise ValueError(f"progress {progress} applies to the Metaworld tasks only")
 
