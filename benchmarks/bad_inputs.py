@@ -105,6 +105,18 @@ CASES = [
     ),
     Case("negative exploration bonus", train("--exploration-bonus", "-1"), "exploration-bonus"),
     Case(
+        "bonus decay ending in the pre-training",
+        train(
+            "--exploration-bonus",
+            "0.05",
+            "--pretrain-steps",
+            "100",
+            "--exploration-bonus-until",
+            "50",
+        ),
+        "exploration-bonus-until must be after the pre-training",
+    ),
+    Case(
         "start noise too large",
         ["train", "--env", "drawer-open", "--run-dir", "run", "--env.start-noise", "0.5"],
         "start-noise",

@@ -372,6 +372,22 @@ def test_the_exploration_bonus_raises_the_rewards_sac_trains_on(tmp_path):
     assert bonus["train/q"] > plain["train/q"] + 1.0
 
 
+def test_the_exploration_bonus_falls_to_zero_by_its_last_step(tmp_path):
+    flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels",
+             "--exploration-bonus", "5", "--log-every", "100")  # fmt: skip
+    _, constant = train_cartpole_debug(tmp_path / "constant", 300, *flags)
+    _, decayed = train_cartpole_debug(
+        tmp_path / "decayed", 300, *flags, "--exploration-bonus-until", "250"
+    )
+    assert constant["train/exploration_bonus"] > 0
+    assert "train/exploration_bonus" not in decayed  # past step 250: the learned reward alone
+    lines = [
+        json.loads(x) for x in (tmp_path / "decayed" / "metrics.jsonl").read_text().splitlines()
+    ]
+    paid = [line["train/exploration_bonus"] for line in lines if "train/exploration_bonus" in line]
+    assert paid and all(b > 0 for b in paid)
+
+
 def test_per_dimension_entropy_changes_what_the_pretraining_rewards(tmp_path):
     flags = ("--pretrain-steps", "200", "--goalladder.reward-encoder", "pixels")
     _, raw = train_cartpole_debug(tmp_path / "raw", 300, *flags)

@@ -210,6 +210,10 @@ class TrainConfig:
     drawer-open (seed 0, pixels consensus of 5, exponent 5): at 0.05 the drawer was opened
     more than 2 cm in 126 frames over 48k steps, against 40 over 25k in the run without it
     (exponent 20); success stayed 0 in both (benchmarks/notes/metaworld-runs.md)."""
+    exploration_bonus_until: int = 0
+    """Beyond the paper (0: the bonus stays at full weight): the env step by which the
+    exploration bonus has fallen linearly to zero from its full weight at the end of the
+    pre-training, so the policy ends up following the learned reward alone."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     entropy_scale: Literal["raw", "per-dimension"] = "raw"

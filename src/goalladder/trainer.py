@@ -196,10 +196,23 @@ class Trainer:
             if not self.pretrain_done:
                 self.agent.reset_critic()
                 self.pretrain_done = True
-            if cfg.exploration_bonus > 0:
-                novelty = self._novelty(batch.next_obs, self._entropy_reference())
-                batch.reward = batch.reward + cfg.exploration_bonus * novelty
+            weight = self._exploration_weight()
+            if weight > 0:
+                bonus = weight * self._novelty(batch.next_obs, self._entropy_reference())
+                batch.reward = batch.reward + bonus
+                return {**self.agent.update(batch), "train/exploration_bonus": bonus.mean()}
         return self.agent.update(batch)
+
+    def _exploration_weight(self) -> float:
+        """--exploration-bonus, falling linearly to zero by --exploration-bonus-until."""
+        cfg = self.cfg
+        if cfg.exploration_bonus_until == 0:
+            return cfg.exploration_bonus
+        reward_starts = cfg.seed_steps + cfg.pretrain_steps
+        left = (cfg.exploration_bonus_until - self.step) / (
+            cfg.exploration_bonus_until - reward_starts
+        )
+        return cfg.exploration_bonus * min(1.0, max(0.0, left))
 
     def _novelty(self, next_obs: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         per_dimension = self.cfg.entropy_scale == "per-dimension"
