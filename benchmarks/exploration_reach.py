@@ -59,17 +59,31 @@ def run_figures(run_dir: Path) -> dict[str, Any]:
         "step": int(state["step"]),
         "pre-training steps": pretrain_end,
     }
-    phases: dict[str, list[float]] = {name: [] for name in PHASES}
-    for rows in whole_episodes(replay):
-        p = progress[rows]
-        ends = 0 if rows[-1] < cfg.seed_steps else 1 if rows[-1] < pretrain_end else 2
-        phases[PHASES[ends]].append(float(p.max() - p[0]) / scale)
+    phases = gains_by_phase(progress / scale, whole_episodes(replay), cfg.seed_steps, pretrain_end)
+    if cfg.exploration_bonus_until:  # the episodes after the pre-training, split at the decay's end
+        bonus_end = cfg.exploration_bonus_until
+        row["bonus until"] = bonus_end
+        late = gains_by_phase(progress / scale, whole_episodes(replay), pretrain_end, bonus_end)
+        phases |= {"with the bonus": late["pre-training"], "after the bonus": late["after"]}
     for phase, gains in phases.items():
         row[f"{phase}: episodes"] = len(gains)
         for kind, share in GAINS.items():
             row[f"{phase}: {kind}"] = sum(g > share for g in gains)
         row[f"{phase}: best gain"] = max(gains, default=float("nan"))
     return row
+
+
+def gains_by_phase(
+    progress: np.ndarray, episodes: list[np.ndarray], seed_end: int, pretrain_end: int
+) -> dict[str, list[float]]:
+    """Each whole episode's largest gain of progress over its first step, under the phase
+    (of PHASES) its last step falls in: before `seed_end`, before `pretrain_end`, or after."""
+    phases: dict[str, list[float]] = {name: [] for name in PHASES}
+    for rows in episodes:
+        p = progress[rows]
+        ends = 0 if rows[-1] < seed_end else 1 if rows[-1] < pretrain_end else 2
+        phases[PHASES[ends]].append(float(p.max() - p[0]))
+    return phases
 
 
 def pretrain_jobs(
@@ -155,6 +169,15 @@ def main() -> None:
         lines.append(
             f"| `{r['run']}` | {r['entropy scale']} | {r['step']:,} | " + " | ".join(cells) + " |"
         )
+    for r in rows:
+        if "bonus until" in r:  # a decayed exploration bonus: the 'after' episodes, split
+            split = [
+                f"{p} ({'to' if p == 'with the bonus' else 'from'} {r['bonus until']:,}): "
+                f"{r[f'{p}: episodes']}, {r[f'{p}: moved']} / {r[f'{p}: moved far']}, "
+                f"{r[f'{p}: best gain']:.0%}"
+                for p in ("with the bonus", "after the bonus")
+            ]
+            lines.append(f"\n`{r['run']}`: " + "; ".join(split))
     print("\n".join(lines))
     write_json_atomic(args.out, {"commit": git_commit(), "command": sys.argv, "rows": rows})
     print(f"wrote {args.out}")

@@ -1,10 +1,12 @@
-"""benchmarks/exploration_reach.py: the pre-training runs it produces, and its bad input."""
+"""benchmarks/exploration_reach.py: the pre-training runs it produces, how it counts an
+episode's gain, and its bad input."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from benchmark_scripts import load_benchmark
 
@@ -28,6 +30,16 @@ def test_pretraining_jobs_take_the_preset_steps_or_their_own_folder(tmp_path):
     argv = longer[1][1]
     assert argv[argv.index("--steps") + 1] == str(preset.seed_steps + 29000)
     assert argv[argv.index("--entropy-scale") + 1] == "per-dimension"
+
+
+def test_an_episode_counts_in_the_phase_of_its_last_step_with_its_largest_gain():
+    reach = load_benchmark("exploration_reach")
+    progress = np.array([0.0, 0.3, 0.1, 0.5, 0.5, 0.2, 0.2, 0.9, 0.4])
+    episodes = [np.arange(0, 3), np.arange(3, 5), np.arange(5, 9)]
+    phases = reach.gains_by_phase(progress, episodes, seed_end=3, pretrain_end=5)
+    assert phases["random"] == [pytest.approx(0.3)]  # rows 0-2: the peak, not the end
+    assert phases["pre-training"] == [0.0]  # rows 3-4 end before step 5
+    assert phases["after"] == [pytest.approx(0.7)]
 
 
 @pytest.mark.parametrize(
