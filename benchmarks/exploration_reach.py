@@ -59,11 +59,12 @@ def run_figures(run_dir: Path) -> dict[str, Any]:
         "step": int(state["step"]),
         "pre-training steps": pretrain_end,
     }
-    phases = gains_by_phase(progress / scale, whole_episodes(replay), cfg.seed_steps, pretrain_end)
+    episodes, shares = whole_episodes(replay), progress / scale
+    phases = gains_by_phase(shares, episodes, cfg.seed_steps, pretrain_end)
     if cfg.exploration_bonus_until:  # the episodes after the pre-training, split at the decay's end
         bonus_end = cfg.exploration_bonus_until
         row["bonus until"] = bonus_end
-        late = gains_by_phase(progress / scale, whole_episodes(replay), pretrain_end, bonus_end)
+        late = gains_by_phase(shares, episodes, pretrain_end, bonus_end)
         phases |= {"with the bonus": late["pre-training"], "after the bonus": late["after"]}
     for phase, gains in phases.items():
         row[f"{phase}: episodes"] = len(gains)

@@ -213,7 +213,10 @@ class TrainConfig:
     exploration_bonus_until: int = 0
     """Beyond the paper (0: the bonus stays at full weight): the env step by which the
     exploration bonus has fallen linearly to zero from its full weight at the end of the
-    pre-training, so the policy ends up following the learned reward alone."""
+    pre-training, so the policy ends up following the learned reward alone. Measured with
+    the per-dimension bonus at 0.05, N = 60k, seed 0: 0.0 at every evaluation after the
+    pre-training on drawer-open and window-open, against 0.07 and 0.00 with the bonus kept
+    (benchmarks/notes/exploration.md)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     entropy_scale: Literal["raw", "per-dimension"] = "raw"

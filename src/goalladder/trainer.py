@@ -25,7 +25,7 @@ from goalladder.errors import RunHalted
 from goalladder.evaluation import EvalResult, evaluate, render_frame
 from goalladder.monitor import MetricsLogger, PhaseTimers, ProgressBar
 from goalladder.reward_source import RewardSource
-from goalladder.rl.pretrain import RunningStd, state_entropy_reward
+from goalladder.rl.pretrain import RunningStd, bonus_weight, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
@@ -196,23 +196,17 @@ class Trainer:
             if not self.pretrain_done:
                 self.agent.reset_critic()
                 self.pretrain_done = True
-            weight = self._exploration_weight()
+            weight = bonus_weight(
+                cfg.exploration_bonus,
+                cfg.exploration_bonus_until,
+                self.step,
+                cfg.seed_steps + cfg.pretrain_steps,
+            )
             if weight > 0:
                 bonus = weight * self._novelty(batch.next_obs, self._entropy_reference())
                 batch.reward = batch.reward + bonus
                 return {**self.agent.update(batch), "train/exploration_bonus": bonus.mean()}
         return self.agent.update(batch)
-
-    def _exploration_weight(self) -> float:
-        """--exploration-bonus, falling linearly to zero by --exploration-bonus-until."""
-        cfg = self.cfg
-        if cfg.exploration_bonus_until == 0:
-            return cfg.exploration_bonus
-        reward_starts = cfg.seed_steps + cfg.pretrain_steps
-        left = (cfg.exploration_bonus_until - self.step) / (
-            cfg.exploration_bonus_until - reward_starts
-        )
-        return cfg.exploration_bonus * min(1.0, max(0.0, left))
 
     def _novelty(self, next_obs: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         per_dimension = self.cfg.entropy_scale == "per-dimension"

@@ -79,3 +79,11 @@ def state_entropy_reward(
     distance = knn_distance(next_obs, stored_obs, k)
     stats.update(distance)
     return (distance / stats.std).unsqueeze(-1)
+
+
+def bonus_weight(bonus: float, until: int, step: int, reward_starts: int) -> float:
+    """The exploration bonus's weight at `step`: `bonus`, falling linearly from `reward_starts`
+    (the end of the pre-training) to zero at `until` (0: constant)."""
+    if until == 0:
+        return bonus
+    return bonus * min(1.0, max(0.0, (until - step) / (until - reward_starts)))
