@@ -51,7 +51,7 @@ def run_figures(run_dir: Path) -> dict[str, Any]:
     replay = state["replay"]
     progress = np.asarray(replay["progress"], dtype=np.float64)
     scale = ENV_SPECS[cfg.env.name].progress_scale
-    pretrain_end = cfg.seed_steps + cfg.pretrain_steps
+    pretrain_end = cfg.reward_starts
     row: dict[str, Any] = {
         "run": str(run_dir),
         "task": cfg.env.name,

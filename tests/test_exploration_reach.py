@@ -20,7 +20,7 @@ def test_pretraining_jobs_take_the_preset_steps_or_their_own_folder(tmp_path):
     ]
     argv = default[0][1]
     assert argv[argv.index("--pretrain-steps") + 1] == str(preset.pretrain_steps)
-    assert argv[argv.index("--steps") + 1] == str(preset.seed_steps + preset.pretrain_steps)
+    assert argv[argv.index("--steps") + 1] == str(preset.reward_starts)
 
     longer = reach.pretrain_jobs(["sweep-into"], [1], ["raw", "per-dimension"], tmp_path, 29000)
     assert [run_dir for run_dir, _ in longer] == [

@@ -269,6 +269,11 @@ class TrainConfig:
     def default_run_dir(self) -> Path:
         return Path("runs") / self.env.name / self.method / f"seed{self.seed}"
 
+    @property
+    def reward_starts(self) -> int:
+        """The first step whose updates use the reward: after the seed and pre-training steps."""
+        return self.seed_steps + self.pretrain_steps
+
 
 def suite_of(env_name: str) -> Literal["gym", "metaworld"]:
     return "gym" if env_name in GYM_TASKS else "metaworld"

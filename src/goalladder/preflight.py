@@ -73,13 +73,12 @@ def validate(cfg: TrainConfig) -> None:
     if not 0.0 <= cfg.exploration_bonus < float("inf"):
         raise ConfigError(f"--exploration-bonus must be >= 0, got {cfg.exploration_bonus}")
     if cfg.exploration_bonus_until != 0:
-        reward_starts = cfg.seed_steps + cfg.pretrain_steps
         if cfg.exploration_bonus == 0:
             raise ConfigError("--exploration-bonus-until needs --exploration-bonus > 0")
-        if cfg.exploration_bonus_until <= reward_starts:
+        if cfg.exploration_bonus_until <= cfg.reward_starts:
             raise ConfigError(
-                f"--exploration-bonus-until must be after the pre-training (step {reward_starts}),"
-                f" got {cfg.exploration_bonus_until}"
+                "--exploration-bonus-until must be after the pre-training"
+                f" (step {cfg.reward_starts}), got {cfg.exploration_bonus_until}"
             )
     if cfg.wandb and importlib.util.find_spec("wandb") is None:
         raise ConfigError("--wandb needs the wandb package: pip install wandb")

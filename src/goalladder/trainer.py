@@ -188,7 +188,7 @@ class Trainer:
     def _update_agent(self) -> dict[str, torch.Tensor]:
         cfg = self.cfg
         batch = self.replay.sample(cfg.sac.batch_size)
-        pretraining = self.step < cfg.seed_steps + cfg.pretrain_steps
+        pretraining = self.step < cfg.reward_starts
         if pretraining:
             # PEBBLE: explore by maximising state entropy before any reward is trusted.
             batch.reward = self._novelty(batch.next_obs, self.replay.stored_obs())
@@ -197,10 +197,7 @@ class Trainer:
                 self.agent.reset_critic()
                 self.pretrain_done = True
             weight = bonus_weight(
-                cfg.exploration_bonus,
-                cfg.exploration_bonus_until,
-                self.step,
-                cfg.seed_steps + cfg.pretrain_steps,
+                cfg.exploration_bonus, cfg.exploration_bonus_until, self.step, cfg.reward_starts
             )
             if weight > 0:
                 bonus = weight * self._novelty(batch.next_obs, self._entropy_reference())
