@@ -117,6 +117,11 @@ CASES = [
         "exploration-bonus-until must be after the pre-training",
     ),
     Case(
+        "bonus unit without a bonus",
+        train("--exploration-bonus-scale", "reward"),
+        "exploration-bonus-scale needs --exploration-bonus",
+    ),
+    Case(
         "start noise too large",
         ["train", "--env", "drawer-open", "--run-dir", "run", "--env.start-noise", "0.5"],
         "start-noise",

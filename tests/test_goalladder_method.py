@@ -388,6 +388,20 @@ def test_the_exploration_bonus_falls_to_zero_by_its_last_step(tmp_path):
     assert paid and all(b > 0 for b in paid)
 
 
+def test_a_bonus_in_the_rewards_unit_pays_its_weight_beside_the_learned_reward(tmp_path):
+    flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels",
+             "--goalladder.reward-normalisation", "rank", "--exploration-bonus", "0.5")  # fmt: skip
+    _, novelty = train_cartpole_debug(tmp_path / "novelty", 300, *flags)
+    _, reward = train_cartpole_debug(
+        tmp_path / "reward", 300, *flags, "--exploration-bonus-scale", "reward"
+    )
+    config = json.loads((tmp_path / "reward" / "config.json").read_text())
+    assert config["exploration_bonus_scale"] == "reward"
+    # rank rewards average ~0.05 over the replay; half of that on the sampled batches
+    assert 0.25 < reward["train/exploration_bonus"] / (0.5 * reward["reward/mean"]) < 4
+    assert reward["train/exploration_bonus"] != novelty["train/exploration_bonus"]
+
+
 def test_per_dimension_entropy_changes_what_the_pretraining_rewards(tmp_path):
     flags = ("--pretrain-steps", "200", "--goalladder.reward-encoder", "pixels")
     _, raw = train_cartpole_debug(tmp_path / "raw", 300, *flags)

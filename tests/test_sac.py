@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from goalladder.rl.pretrain import RunningStd, knn_distance, state_entropy_reward
+from goalladder.rl.pretrain import RunningStd, knn_distance, scaled_bonus, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer, whole_episodes
 from goalladder.rl.sac import SAC, Batch, EnsembleLinear
 from goalladder.rl.sac_config import SACConfig
@@ -209,6 +209,21 @@ def test_per_dimension_entropy_finds_the_object_moved_where_raw_finds_the_hand()
     raw, scaled = novelty(False), novelty(True)
     assert raw[1] > 2 * raw[0]
     assert scaled[0] > 5 * scaled[1]
+
+
+def test_a_bonus_in_the_rewards_unit_averages_its_weight_times_the_reward():
+    """Novelty of two very different sizes (as on window-open and drawer-open) pays the same
+    share of the reward in the `reward` unit, and keeps the novelty's order within a batch."""
+    g = torch.Generator().manual_seed(0)
+    reward = torch.rand(64, 1, generator=g) * 0.1
+    for size in (5.0, 0.05):
+        novelty = torch.rand(64, 1, generator=g) * size
+        bonus = scaled_bonus(novelty, reward, 0.25, "reward")
+        assert torch.isclose(bonus.mean(), 0.25 * reward.mean())
+        assert torch.equal(bonus.argsort(dim=0), novelty.argsort(dim=0))
+        assert torch.allclose(scaled_bonus(novelty, reward, 0.25, "novelty"), 0.25 * novelty)
+    # the reward's magnitude sets the unit, so a negative reward still pays a positive bonus
+    assert scaled_bonus(novelty, -reward, 0.25, "reward").min() >= 0
 
 
 @pytest.mark.parametrize("bad", [0])

@@ -217,6 +217,11 @@ class TrainConfig:
     the per-dimension bonus at 0.05, N = 60k, seed 0: 0.0 at every evaluation after the
     pre-training on drawer-open and window-open, against 0.07 and 0.00 with the bonus kept
     (benchmarks/notes/exploration.md)."""
+    exploration_bonus_scale: Literal["novelty", "reward"] = "novelty"
+    """Beyond the paper: the unit of --exploration-bonus. novelty: times the k-NN distance over
+    its running std (PEBBLE's pre-training scale), whose size differs between tasks by two
+    orders of magnitude; reward: times the sampled batch's mean reward magnitude, so that a
+    weight of 0.25 pays a bonus averaging a quarter of the learned reward on every task."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     entropy_scale: Literal["raw", "per-dimension"] = "raw"

@@ -72,6 +72,8 @@ def validate(cfg: TrainConfig) -> None:
         method.check(cfg)
     if not 0.0 <= cfg.exploration_bonus < float("inf"):
         raise ConfigError(f"--exploration-bonus must be >= 0, got {cfg.exploration_bonus}")
+    if cfg.exploration_bonus_scale != "novelty" and cfg.exploration_bonus == 0:
+        raise ConfigError("--exploration-bonus-scale needs --exploration-bonus > 0")
     if cfg.exploration_bonus_until != 0:
         if cfg.exploration_bonus == 0:
             raise ConfigError("--exploration-bonus-until needs --exploration-bonus > 0")

@@ -25,7 +25,7 @@ from goalladder.errors import RunHalted
 from goalladder.evaluation import EvalResult, evaluate, render_frame
 from goalladder.monitor import MetricsLogger, PhaseTimers, ProgressBar
 from goalladder.reward_source import RewardSource
-from goalladder.rl.pretrain import RunningStd, bonus_weight, state_entropy_reward
+from goalladder.rl.pretrain import RunningStd, bonus_weight, scaled_bonus, state_entropy_reward
 from goalladder.rl.replay import ReplayBuffer
 from goalladder.rl.sac import SAC
 from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
@@ -200,7 +200,8 @@ class Trainer:
                 cfg.exploration_bonus, cfg.exploration_bonus_until, self.step, cfg.reward_starts
             )
             if weight > 0:
-                bonus = weight * self._novelty(batch.next_obs, self._entropy_reference())
+                novelty = self._novelty(batch.next_obs, self._entropy_reference())
+                bonus = scaled_bonus(novelty, batch.reward, weight, cfg.exploration_bonus_scale)
                 batch.reward = batch.reward + bonus
                 return {**self.agent.update(batch), "train/exploration_bonus": bonus.mean()}
         return self.agent.update(batch)

@@ -81,6 +81,16 @@ def state_entropy_reward(
     return (distance / stats.std).unsqueeze(-1)
 
 
+def scaled_bonus(novelty: Tensor, reward: Tensor, weight: float, unit: str) -> Tensor:
+    """The exploration bonus: `weight` times the novelty, in its running-std unit (`novelty`)
+    or rescaled so its batch mean is the reward's mean magnitude (`reward`): the weight then
+    says how much the bonus counts beside the reward on any task (the running-std unit paid
+    five times the learned reward's mean on window-open, a twentieth of it on drawer-open)."""
+    if unit == "reward":
+        novelty = novelty * (reward.abs().mean() / novelty.mean().clamp_min(1e-12))
+    return weight * novelty
+
+
 def bonus_weight(bonus: float, until: int, step: int, reward_starts: int) -> float:
     """The exploration bonus's weight at `step`: `bonus`, falling linearly from `reward_starts`
     (the end of the pre-training) to zero at `until` (0: constant)."""
