@@ -222,8 +222,8 @@ class TrainConfig:
     its running std (PEBBLE's pre-training scale), whose size differs between tasks by two
     orders of magnitude; reward: times the sampled batch's mean reward magnitude, so that a
     weight of 0.25 pays a bonus averaging a quarter of the learned reward on every task.
-    Measured on window-open seed 0 (per-dimension entropy, 0.25, stopped at 72k): it paid
-    0.008-0.030 (the running-std unit at 0.05: 0.24 at 15k), the window moved in 1 of 123
+    Measured on window-open seed 0 (per-dimension entropy, 0.25, stopped at 75k): it paid
+    0.008-0.030 (the running-std unit at 0.05: 0.24 at 15k), the window moved in 1 of 129
     episodes after the pre-training and success read 0.0 (benchmarks/notes/exploration.md)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
