@@ -13,6 +13,8 @@ usual sweep, and touching the object becomes what exploration looks for.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from torch import Tensor
 
@@ -81,7 +83,9 @@ def state_entropy_reward(
     return (distance / stats.std).unsqueeze(-1)
 
 
-def scaled_bonus(novelty: Tensor, reward: Tensor, weight: float, unit: str) -> Tensor:
+def scaled_bonus(
+    novelty: Tensor, reward: Tensor, weight: float, unit: Literal["novelty", "reward"]
+) -> Tensor:
     """The exploration bonus: `weight` times the novelty, in its running-std unit (`novelty`)
     or rescaled so its batch mean is the reward's mean magnitude (`reward`): the weight then
     says how much the bonus counts beside the reward on any task (the running-std unit paid
