@@ -15,8 +15,9 @@ are kept):
 
     python benchmarks/exploration_reach.py --pretrain drawer-open window-open --seeds 0 1
 
-``--pretrain-steps N`` sets the state-entropy steps (the preset's 9,000 otherwise); such runs
-go under a folder named for the scale and the steps, e.g. ``raw-29000``.
+``--pretrain-steps N`` sets the state-entropy steps (the preset's 9,000 otherwise), and
+``--seed-steps N`` the uniformly random steps before them (the preset's 1,000); such runs go
+under a folder named for the scale and the steps, e.g. ``raw-29000`` or ``raw-0-random10000``.
 """
 
 from __future__ import annotations
@@ -93,6 +94,7 @@ def pretrain_jobs(
     scales: list[str],
     root: Path,
     pretrain_steps: int | None,
+    seed_steps: int | None = None,
 ) -> list[tuple[Path, list[str]]]:
     """The run directory and command line of the pre-training phase of each task, entropy
     scale and seed."""
@@ -100,18 +102,21 @@ def pretrain_jobs(
     for task in tasks:
         preset = preset_config(task, "oracle", "cpu")
         entropy_steps = preset.pretrain_steps if pretrain_steps is None else pretrain_steps
-        steps = str(preset.seed_steps + entropy_steps)  # the pre-training, no more
+        random_steps = preset.seed_steps if seed_steps is None else seed_steps
+        steps = str(random_steps + entropy_steps)  # the pre-training, no more
         for entropy_scale in scales:
             folder = entropy_scale  # the preset's steps; other counts get their own folder
-            if pretrain_steps is not None:
-                folder = f"{entropy_scale}-{pretrain_steps}"
+            if pretrain_steps is not None or seed_steps is not None:
+                folder = f"{entropy_scale}-{entropy_steps}"
+            if seed_steps is not None:
+                folder += f"-random{seed_steps}"
             for seed in seeds:
                 run_dir = root / task / folder / f"seed{seed}"
                 argv = [
                     sys.executable, "-m", "goalladder.cli", "train", "--env", task,
                     "--method", "oracle", "--preset", "cpu", "--seed", str(seed),
                     "--entropy-scale", entropy_scale, "--run-dir", str(run_dir),
-                    "--pretrain-steps", str(entropy_steps),
+                    "--seed-steps", str(random_steps), "--pretrain-steps", str(entropy_steps),
                     "--torch-threads", "1", "--no-progress-bar", "--no-eval-video",
                     "--steps", steps, "--eval-every", steps, "--eval-episodes", "1",
                 ]  # fmt: skip
@@ -139,6 +144,9 @@ def main() -> None:
     parser.add_argument(
         "--pretrain-steps", type=int, default=None, help="state-entropy steps (preset's: 9,000)"
     )
+    parser.add_argument(
+        "--seed-steps", type=int, default=None, help="uniformly random steps (preset's: 1,000)"
+    )
     parser.add_argument("--scales", nargs="+", choices=SCALES, default=list(SCALES))
     parser.add_argument("--root", type=Path, default=Path("runs/exploration"))
     parser.add_argument("--workers", type=int, default=2, help="runs side by side")
@@ -149,7 +157,11 @@ def main() -> None:
         parser.error(f"not a Metaworld task: {', '.join(unknown)}")
     if args.pretrain_steps is not None and args.pretrain_steps < 0:
         parser.error(f"--pretrain-steps must be >= 0, got {args.pretrain_steps}")
-    jobs = pretrain_jobs(args.pretrain, args.seeds, args.scales, args.root, args.pretrain_steps)
+    if args.seed_steps is not None and args.seed_steps < 1:
+        parser.error(f"--seed-steps must be >= 1, got {args.seed_steps}")
+    jobs = pretrain_jobs(
+        args.pretrain, args.seeds, args.scales, args.root, args.pretrain_steps, args.seed_steps
+    )
     produced = pretrain_runs(jobs, args.workers)
     runs = [*args.runs, *produced]
     if not runs:

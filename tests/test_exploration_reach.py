@@ -31,6 +31,12 @@ def test_pretraining_jobs_take_the_preset_steps_or_their_own_folder(tmp_path):
     assert argv[argv.index("--steps") + 1] == str(preset.seed_steps + 29000)
     assert argv[argv.index("--entropy-scale") + 1] == "per-dimension"
 
+    random_only = reach.pretrain_jobs(["window-open"], [0], ["raw"], tmp_path, 0, 10000)
+    run_dir, argv = random_only[0]
+    assert run_dir == tmp_path / "window-open" / "raw-0-random10000" / "seed0"
+    assert argv[argv.index("--seed-steps") + 1] == "10000"
+    assert argv[argv.index("--steps") + 1] == "10000"
+
 
 def test_an_episode_counts_in_the_phase_of_its_last_step_with_its_largest_gain():
     reach = load_benchmark("exploration_reach")
