@@ -205,6 +205,14 @@ def train_cartpole_debug(run_dir, steps, *extra):
     return summary, last
 
 
+def train_with_and_without(tmp_path, flags, *variant, steps=300):
+    """Two debug runs, alike but for the `variant` flags: each one's last log line, and the
+    variant's run directory (its config.json and metrics.jsonl)."""
+    _, plain = train_cartpole_debug(tmp_path / "plain", steps, *flags)
+    _, changed = train_cartpole_debug(tmp_path / "variant", steps, *flags, *variant)
+    return plain, changed, tmp_path / "variant"
+
+
 def test_train_end_to_end_writes_the_method_metrics_and_pictures(tmp_path):
     summary, last = train_cartpole_debug(tmp_path, 400)
     assert summary["steps"] == 400
@@ -366,8 +374,7 @@ def test_pixels_with_a_consensus_train_and_resume(tmp_path):
 
 def test_the_exploration_bonus_raises_the_rewards_sac_trains_on(tmp_path):
     flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels")
-    _, plain = train_cartpole_debug(tmp_path / "plain", 300, *flags)
-    _, bonus = train_cartpole_debug(tmp_path / "bonus", 300, *flags, "--exploration-bonus", "5")
+    plain, bonus, _ = train_with_and_without(tmp_path, flags, "--exploration-bonus", "5")
     # the critic learns the bonus as value: its Q estimates grow with the added reward
     assert bonus["train/q"] > plain["train/q"] + 1.0
 
@@ -375,15 +382,12 @@ def test_the_exploration_bonus_raises_the_rewards_sac_trains_on(tmp_path):
 def test_the_exploration_bonus_falls_to_zero_by_its_last_step(tmp_path):
     flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels",
              "--exploration-bonus", "5", "--log-every", "100")  # fmt: skip
-    _, constant = train_cartpole_debug(tmp_path / "constant", 300, *flags)
-    _, decayed = train_cartpole_debug(
-        tmp_path / "decayed", 300, *flags, "--exploration-bonus-until", "250"
+    constant, decayed, run_dir = train_with_and_without(
+        tmp_path, flags, "--exploration-bonus-until", "250"
     )
     assert constant["train/exploration_bonus"] > 0
     assert "train/exploration_bonus" not in decayed  # past step 250: the learned reward alone
-    lines = [
-        json.loads(x) for x in (tmp_path / "decayed" / "metrics.jsonl").read_text().splitlines()
-    ]
+    lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
     paid = [line["train/exploration_bonus"] for line in lines if "train/exploration_bonus" in line]
     assert paid and all(b > 0 for b in paid)
 
@@ -391,11 +395,10 @@ def test_the_exploration_bonus_falls_to_zero_by_its_last_step(tmp_path):
 def test_a_bonus_in_the_rewards_unit_pays_its_weight_beside_the_learned_reward(tmp_path):
     flags = ("--pretrain-steps", "50", "--goalladder.reward-encoder", "pixels",
              "--goalladder.reward-normalisation", "rank", "--exploration-bonus", "0.5")  # fmt: skip
-    _, novelty = train_cartpole_debug(tmp_path / "novelty", 300, *flags)
-    _, reward = train_cartpole_debug(
-        tmp_path / "reward", 300, *flags, "--exploration-bonus-scale", "reward"
+    novelty, reward, run_dir = train_with_and_without(
+        tmp_path, flags, "--exploration-bonus-scale", "reward"
     )
-    config = json.loads((tmp_path / "reward" / "config.json").read_text())
+    config = json.loads((run_dir / "config.json").read_text())
     assert config["exploration_bonus_scale"] == "reward"
     # rank rewards average ~0.05 over the replay; half of that on the sampled batches
     assert 0.25 < reward["train/exploration_bonus"] / (0.5 * reward["reward/mean"]) < 4
@@ -404,11 +407,10 @@ def test_a_bonus_in_the_rewards_unit_pays_its_weight_beside_the_learned_reward(t
 
 def test_per_dimension_entropy_changes_what_the_pretraining_rewards(tmp_path):
     flags = ("--pretrain-steps", "200", "--goalladder.reward-encoder", "pixels")
-    _, raw = train_cartpole_debug(tmp_path / "raw", 300, *flags)
-    _, scaled = train_cartpole_debug(
-        tmp_path / "scaled", 300, *flags, "--entropy-scale", "per-dimension"
+    raw, scaled, run_dir = train_with_and_without(
+        tmp_path, flags, "--entropy-scale", "per-dimension"
     )
-    config = json.loads((tmp_path / "scaled" / "config.json").read_text())
+    config = json.loads((run_dir / "config.json").read_text())
     assert config["entropy_scale"] == "per-dimension"
     # the same seed and steps; only the intrinsic reward differs, so the critic does too
     assert np.isfinite(scaled["train/q"]) and scaled["train/q"] != raw["train/q"]
