@@ -204,27 +204,19 @@ class TrainConfig:
     """PEBBLE's unsupervised state-entropy pre-training steps after the seed steps (the
     cpu and paper presets: 9000 on Metaworld, as the paper)."""
     exploration_bonus: float = 0.0
-    """Beyond the paper (0: none): after the pre-training, this times the same state-entropy
-    reward (k-NN novelty, scaled by its running std) is added to every sampled reward, so
-    exploration goes on while the learned reward has nothing to point at yet. Measured on
-    drawer-open (seed 0, pixels consensus of 5, exponent 5): at 0.05 the drawer was opened
-    more than 2 cm in 126 frames over 48k steps, against 40 over 25k in the run without it
-    (exponent 20); success stayed 0 in both (benchmarks/notes/metaworld-runs.md)."""
+    """Beyond the paper (0: none): after the pre-training, this times the state-entropy reward
+    is added to every sampled reward, so exploration goes on while the learned reward has
+    nothing to point at. Drawer-open seed 0 (pixels consensus of 5, exponent 5), 0.05: the
+    drawer >2 cm open in 126 frames over 48k steps against 40 over 25k without; success 0."""
     exploration_bonus_until: int = 0
-    """Beyond the paper (0: the bonus stays at full weight): the env step by which the
-    exploration bonus has fallen linearly to zero from its full weight at the end of the
-    pre-training, so the policy ends up following the learned reward alone. Measured with
-    the per-dimension bonus at 0.05, N = 60k, seed 0: 0.0 at every evaluation after the
-    pre-training on drawer-open and window-open, against 0.07 and 0.00 with the bonus kept
-    (benchmarks/notes/exploration.md)."""
+    """Beyond the paper (0: constant): the step by which the bonus falls linearly to zero from
+    the end of the pre-training. Per-dimension bonus 0.05, 60k, seed 0: 0.0 at every
+    evaluation after the pre-training on drawer-open and window-open (kept: 0.07, 0.00)."""
     exploration_bonus_scale: Literal["novelty", "reward"] = "novelty"
-    """Beyond the paper: the unit of --exploration-bonus. novelty: times the k-NN distance over
-    its running std (PEBBLE's pre-training scale), whose size differs between tasks by two
-    orders of magnitude; reward: times the sampled batch's mean reward magnitude, so that a
-    weight of 0.25 pays a bonus averaging a quarter of the learned reward on every task.
-    Measured on window-open seed 0 (per-dimension entropy, 0.25, stopped at 75k): it paid
-    0.008-0.030 (the running-std unit at 0.05: 0.24 at 15k), the window moved in 1 of 129
-    episodes after the pre-training and success read 0.0 (benchmarks/notes/exploration.md)."""
+    """Beyond the paper: the bonus's unit. novelty: the k-NN distance over its running std,
+    whose size differs between tasks 100-fold; reward: the batch's mean reward magnitude (0.25
+    pays a quarter of the learned reward). Window-open seed 0 at 0.25, to 75k: it paid
+    0.008-0.030, the window moved in 1 of 129 episodes, success 0.0 (notes/exploration.md)."""
     pretrain_knn: int = 5
     """k of the k-nearest-neighbour state entropy."""
     entropy_scale: Literal["raw", "per-dimension"] = "raw"

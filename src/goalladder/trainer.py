@@ -31,8 +31,7 @@ from goalladder.rl.sac import SAC
 from goalladder.runs import POLICY, last_checkpoint_step, save_checkpoint, write_json_atomic
 from goalladder.stopping import StopRequest
 
-# The exploration bonus measures novelty against this many stored states, drawn afresh this
-# often (k-NN over all of 100k would cost more than the SAC update).
+# The bonus's k-NN novelty uses this many stored states, redrawn this often (all 100k: too slow).
 ENTROPY_REFERENCE_SIZE = 10_000
 ENTROPY_REFERENCE_EVERY = 1000
 # What a run directory that cannot take more files fails with.
@@ -196,9 +195,7 @@ class Trainer:
             if not self.pretrain_done:
                 self.agent.reset_critic()
                 self.pretrain_done = True
-            weight = bonus_weight(
-                cfg.exploration_bonus, cfg.exploration_bonus_until, self.step, cfg.reward_starts
-            )
+            weight = bonus_weight(cfg, self.step)
             if weight > 0:
                 novelty = self._novelty(batch.next_obs, self._entropy_reference())
                 bonus = scaled_bonus(novelty, batch.reward, weight, cfg.exploration_bonus_scale)
@@ -213,9 +210,8 @@ class Trainer:
         )
 
     def _entropy_reference(self) -> torch.Tensor:
-        """The stored states the exploration bonus measures novelty against: all of them, or
-        a draw of them renewed every `ENTROPY_REFERENCE_EVERY` steps (checkpointed, so a
-        resume mid-way uses the draw the uninterrupted run used)."""
+        """The stored states the bonus's novelty is measured against: all, or a draw renewed
+        every `ENTROPY_REFERENCE_EVERY` steps (checkpointed: a resume uses the same draw)."""
         stored = self.replay.stored_obs()
         if len(stored) <= ENTROPY_REFERENCE_SIZE:
             return stored

@@ -13,10 +13,13 @@ usual sweep, and touching the object becomes what exploration looks for.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import torch
 from torch import Tensor
+
+if TYPE_CHECKING:
+    from goalladder.config import TrainConfig
 
 
 def knn_distance(points: Tensor, reference: Tensor, k: int, chunk: int = 10_000) -> Tensor:
@@ -95,9 +98,10 @@ def scaled_bonus(
     return weight * novelty
 
 
-def bonus_weight(bonus: float, until: int, step: int, reward_starts: int) -> float:
-    """The exploration bonus's weight at `step`: `bonus`, falling linearly from `reward_starts`
-    (the end of the pre-training) to zero at `until` (0: constant)."""
+def bonus_weight(cfg: TrainConfig, step: int) -> float:
+    """The exploration bonus's weight at `step`: `cfg.exploration_bonus`, falling linearly
+    from the end of the pre-training to zero at `cfg.exploration_bonus_until` (0: constant)."""
+    bonus, until, start = cfg.exploration_bonus, cfg.exploration_bonus_until, cfg.reward_starts
     if until == 0:
         return bonus
-    return bonus * min(1.0, max(0.0, (until - step) / (until - reward_starts)))
+    return bonus * min(1.0, max(0.0, (until - step) / (until - start)))
