@@ -9,7 +9,9 @@ run directory under ``runs/bench/<env>/<method>/seed<k>`` (rerunning skips finis
 resumes the others), so every figure here can be inspected with TensorBoard, ``goalladder
 eval`` or ``goalladder report runs/bench/<env>``. Extra arguments after ``--`` go to every
 run's configuration (``-- --sac.batch-size 128``); ``--workers N`` runs N at once, each with
-cores / N torch threads.
+cores / N torch threads. ``--continue-from TAG --tag NEW --steps N`` starts each run of NEW
+from a copy of the same method and seed under TAG, so a finished variant goes on to N steps
+under a tag of its own while its shorter rows stay as they are.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from goalladder.experiment import Experiment
+from goalladder.experiment import Experiment, RunSpec
 from goalladder.methods import METHODS
 from goalladder.report.plots import (
     RunCurve,
@@ -31,7 +33,10 @@ from goalladder.report.plots import (
     read_metrics,
     run_curve,
 )
+from goalladder.runs import has_checkpoint
 from goalladder.sweep import run_sweep
+
+CONTINUED_FROM = "continued_from.json"
 
 
 def first_step_reaching(rows: list[dict], key: str, threshold: float) -> int | None:
@@ -68,7 +73,10 @@ def eval_record(run_dir: Path, threshold: float) -> dict[str, Any]:
             wall_at, queries_at = wall, r.get("vlm/queries")
     meta_path = run_dir / "meta.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    continued = run_dir / CONTINUED_FROM
     return {
+        # the run this one was copied from (--continue-from), and at how many steps
+        "continued_from": json.loads(continued.read_text()) if continued.exists() else None,
         "config": config,  # the resolved config and the commit: the row can be rerun exactly
         "commit": meta.get("git_commit"),
         "pretrain_steps": int(config["pretrain_steps"]),
@@ -102,6 +110,22 @@ def flags_to_overrides(flags: list[str]) -> dict[str, Any]:
     return overrides
 
 
+def continue_from(run: RunSpec, source: Path) -> None:
+    """Start the run from a copy of the source run (its checkpoint, frames and metrics): the
+    rerun then resumes it to the steps asked for. A run already begun is left as it is. The
+    copy lands under a temporary name and is renamed whole, so a copy cut short is redone."""
+    if run.run_dir.exists():
+        return
+    copying = run.run_dir.with_name(run.run_dir.name + ".copying")
+    shutil.rmtree(copying, ignore_errors=True)
+    shutil.copytree(source, copying, symlinks=True)
+    summary = source / "summary.json"
+    steps = json.loads(summary.read_text())["steps"] if summary.exists() else None
+    record = {"run_dir": str(source), "steps": steps}
+    (copying / CONTINUED_FROM).write_text(json.dumps(record) + "\n")
+    copying.rename(run.run_dir)
+
+
 def copy_goal_pictures(run_dir: Path, out: Path, stem: str) -> None:
     """The target over training and the ratings, beside the results (run directories are
     not kept in the repository)."""
@@ -133,6 +157,13 @@ def main() -> None:
     )
     parser.add_argument("--workers", type=int, default=1, help="runs at once")
     parser.add_argument(
+        "--continue-from",
+        metavar="TAG",
+        default=None,
+        help="start each run not yet begun from a copy of the same method and seed under TAG "
+        "('' for the untagged run), e.g. to run a 100k variant on to 150k under a new tag",
+    )
+    parser.add_argument(
         "--with",
         dest="also",
         nargs="+",
@@ -155,6 +186,18 @@ def main() -> None:
     )
     planned = experiment.runs()
     runs = [] if args.redraw else planned
+    if args.continue_from is not None and runs:
+        if args.continue_from == args.tag:
+            parser.error("--continue-from names the runs' own tag")
+        sources = {}
+        for run in runs:
+            folder = run.method + (f"-{args.continue_from}" if args.continue_from else "")
+            source = run.run_dir.parent.parent / folder / run.run_dir.name
+            if not run.run_dir.exists() and not has_checkpoint(source):
+                parser.error(f"--continue-from {args.continue_from!r}: no run to copy at {source}")
+            sources[run] = source
+        for run, source in sources.items():
+            continue_from(run, source)
     if runs:
         sweep = run_sweep(experiment, workers=args.workers)
         if sweep.failed:
