@@ -17,7 +17,6 @@ under a tag of its own while its shorter rows stay as they are.
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import shutil
 from pathlib import Path
@@ -33,7 +32,7 @@ from goalladder.report.plots import (
     read_metrics,
     run_curve,
 )
-from goalladder.runs import has_checkpoint
+from goalladder.runs import has_checkpoint, update_json
 from goalladder.sweep import run_sweep
 
 CONTINUED_FROM = "continued_from.json"
@@ -227,18 +226,14 @@ def main() -> None:
         )
         print(json.dumps({k: v for k, v in results[-1].items() if k != "config"}), flush=True)
 
-    args.out.mkdir(parents=True, exist_ok=True)
     stem = f"learning_{args.env}"
-    # Merge with the results of earlier invocations (other methods or seeds of this task),
-    # under a lock: runs of the same task started side by side can end at the same moment.
+    # Merged with the results of earlier invocations (other methods or seeds of this task);
+    # runs of the same task started side by side can end at the same moment.
     ran = {(r["method"], r["seed"]) for r in results}
-    with open(args.out / f"{stem}.json", "a+") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        handle.seek(0)
-        text = handle.read()
-        earlier = json.loads(text) if text.strip() else []
-        results = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
-        for r in results:  # earlier rows too, from their run directories where they still are
+
+    def merged(earlier: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        rows = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
+        for r in rows:  # earlier rows too, from their run directories where they still are
             run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
             if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
                 r.update(eval_record(run_dir, args.threshold))
@@ -246,9 +241,9 @@ def main() -> None:
                     copy_goal_pictures(
                         run_dir, args.out / "goals", f"{args.env}_{r['method']}_seed{r['seed']}"
                     )
-        handle.seek(0)
-        handle.truncate()
-        handle.write(json.dumps(results, indent=2) + "\n")
+        return rows
+
+    results = update_json(args.out / f"{stem}.json", merged, [])
     # A run's curves from its directory; where that is gone, its evaluations from the row.
     keys = ("eval/success", "eval/return")
     curves: dict[str, list[RunCurve]] = {}

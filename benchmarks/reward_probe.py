@@ -35,7 +35,6 @@ the tag with the resolved method config and the commit. Extra arguments after ``
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -56,7 +55,7 @@ from goalladder.method.diagnostics import rank_correlation
 from goalladder.method.goal_metric import GoalMetric, PixelFeatures
 from goalladder.method.goalladder import GoalLadderReward
 from goalladder.method.latent_reward import latent_distances
-from goalladder.runs import git_commit, to_jsonable
+from goalladder.runs import git_commit, to_jsonable, update_json
 
 RESULTS = Path(__file__).parent / "results"
 DATA = Path("runs/probe")
@@ -295,11 +294,14 @@ def provenance(cfg: TrainConfig, args: argparse.Namespace, extra: list[str]) -> 
 
 
 def merge_row(path: Path, tag: str, env_name: str, row: dict[str, Any]) -> None:
-    """The row into the JSON file of rows by tag and task."""
-    results = json.loads(path.read_text()) if path.exists() else {}
-    results.setdefault(tag, {})[env_name] = row
-    path.parent.mkdir(exist_ok=True)
-    path.write_text(json.dumps(results, indent=1) + "\n")
+    """The row into the JSON file of rows by tag and task (probes of other tasks or tags may
+    be writing to it at the same moment)."""
+
+    def merged(results: dict[str, Any]) -> dict[str, Any]:
+        results.setdefault(tag, {})[env_name] = row
+        return results
+
+    update_json(path, merged, {}, indent=1)
 
 
 def main() -> None:

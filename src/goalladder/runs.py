@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import uuid
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -84,6 +85,26 @@ def to_jsonable(value: Any) -> Any:
 
 def write_json_atomic(path: Path, payload: Any) -> None:
     write_text_atomic(path, json.dumps(to_jsonable(payload), indent=2, sort_keys=True) + "\n")
+
+
+def update_json(path: Path, update: Callable[[Any], Any], empty: Any, indent: int = 2) -> Any:
+    """Rewrite the JSON file at ``path`` as ``update`` of what it holds (``empty`` where there
+    is none yet, or it is empty) and return that. Under an exclusive lock on the file's
+    folder, so scripts that end at the same moment and merge rows into one file each keep
+    theirs (one would otherwise write over the other's); the write is atomic."""
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    folder = os.open(path.parent, os.O_RDONLY)
+    try:
+        fcntl.flock(folder, fcntl.LOCK_EX)
+        text = path.read_text() if path.exists() else ""
+        current = json.loads(text) if text.strip() else empty
+        updated = update(current)
+        write_text_atomic(path, json.dumps(updated, indent=indent) + "\n")
+        return updated
+    finally:
+        os.close(folder)  # and with it the lock
 
 
 def write_text_atomic(path: Path, text: str) -> None:
