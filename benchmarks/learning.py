@@ -11,7 +11,8 @@ eval`` or ``goalladder report runs/bench/<env>``. Extra arguments after ``--`` g
 run's configuration (``-- --sac.batch-size 128``); ``--workers N`` runs N at once, each with
 cores / N torch threads. ``--continue-from TAG --tag NEW --steps N`` starts each run of NEW
 from a copy of the same method and seed under TAG, so a finished variant goes on to N steps
-under a tag of its own while its shorter rows stay as they are.
+under a tag of its own while its shorter rows stay as they are. A run stopped (SIGTERM,
+Ctrl-C) before its steps writes no row, and the script exits 1 naming it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from goalladder.experiment import Experiment, RunSpec
+from goalladder.experiment import Experiment, RunSpec, run_folder, run_status
 from goalladder.methods import METHODS
 from goalladder.report.plots import (
     RunCurve,
@@ -190,7 +191,7 @@ def main() -> None:
             parser.error("--continue-from names the runs' own tag")
         sources = {}
         for run in runs:
-            folder = run.method + (f"-{args.continue_from}" if args.continue_from else "")
+            folder = run_folder(run.method, args.continue_from or None)
             source = run.run_dir.parent.parent / folder / run.run_dir.name
             if not run.run_dir.exists() and not has_checkpoint(source):
                 parser.error(f"--continue-from {args.continue_from!r}: no run to copy at {source}")
@@ -201,9 +202,13 @@ def main() -> None:
         sweep = run_sweep(experiment, workers=args.workers)
         if sweep.failed:
             raise SystemExit(f"{len(sweep.failed)} runs failed (see each run's sweep.log)")
+    # A run cut short by a stop gets no row (an earlier row of it stays): the rerun resumes it.
+    stopped = [run for run in runs if run_status(run) != "done"]
     results = []
     for run in runs:
-        label = run.run_dir.parent.name
+        if run in stopped:
+            continue
+        label = run.folder
         summary = json.loads((run.run_dir / "summary.json").read_text())
         rows = read_metrics(run.run_dir)
         last = rows[-1] if rows else {}
@@ -230,10 +235,13 @@ def main() -> None:
     # Merged with the results of earlier invocations (other methods or seeds of this task);
     # runs of the same task started side by side can end at the same moment.
     ran = {(r["method"], r["seed"]) for r in results}
+    cut_short = {(run.folder, run.seed) for run in stopped}
 
     def merged(earlier: list[dict[str, Any]]) -> list[dict[str, Any]]:
         rows = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
         for r in rows:  # earlier rows too, from their run directories where they still are
+            if (r["method"], r["seed"]) in cut_short:
+                continue  # its directory has gone on past its row
             run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
             if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
                 r.update(eval_record(run_dir, args.threshold))
@@ -262,9 +270,7 @@ def main() -> None:
     # `--redraw --tag T` draws T beside them) and those named by --with; each label apart:
     # all of them.
     named = {*METHODS, *args.also}
-    drawn = {r["method"] for r in results if r["method"] in named} | {
-        run.run_dir.parent.name for run in planned
-    }
+    drawn = {r["method"] for r in results if r["method"] in named} | {run.folder for run in planned}
     together = {label: c for label, c in curves.items() if label in drawn}
     plot_learning_curves(
         together, args.out / f"{stem}.png", keys=keys, title=f"{args.env} ({args.preset})"
@@ -292,6 +298,9 @@ def main() -> None:
             f"{r['steps']:>8} {r['wall_time_s']:>8.0f} {r['steps_per_s']:>8.1f} {queries:>8} "
             f"{held:>6}"
         )
+    if stopped:
+        labels = ", ".join(run.label for run in stopped)
+        raise SystemExit(f"stopped before their steps, no rows: {labels} (rerun to resume)")
 
 
 if __name__ == "__main__":

@@ -53,9 +53,17 @@ class RunSpec:
     """The `goalladder train` arguments of this run (no thread count: the backend sets it)."""
 
     @property
+    def folder(self) -> str:
+        """The folder of this method and variant under the task's: ``<method>[-<variant>]``."""
+        return run_folder(self.method, self.variant)
+
+    @property
     def label(self) -> str:
-        method = self.method if self.variant is None else f"{self.method}-{self.variant}"
-        return f"{self.task}/{method}/seed{self.seed}"
+        return f"{self.task}/{self.folder}/seed{self.seed}"
+
+
+def run_folder(method: str, variant: str | None) -> str:
+    return method if variant is None else f"{method}-{variant}"
 
 
 @dataclass
@@ -81,9 +89,9 @@ class Experiment:
                 if f"{task}/{method}" in self.skip:
                     continue
                 for variant, variant_overrides in self.variants:
-                    folder = method if variant is None else f"{method}-{variant}"
+                    folder = self.runs_root / task / run_folder(method, variant)
                     for seed in self.seeds:
-                        run_dir = self.runs_root / task / folder / f"seed{seed}"
+                        run_dir = folder / f"seed{seed}"
                         flags = {
                             **self.overrides,
                             **self.method_overrides.get(method, {}),
