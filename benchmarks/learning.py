@@ -12,7 +12,8 @@ run's configuration (``-- --sac.batch-size 128``); ``--workers N`` runs N at onc
 cores / N torch threads. ``--continue-from TAG --tag NEW --steps N`` starts each run of NEW
 from a copy of the same method and seed under TAG, so a finished variant goes on to N steps
 under a tag of its own while its shorter rows stay as they are. A run stopped (SIGTERM,
-Ctrl-C) before its steps writes no row, and the script exits 1 naming it.
+Ctrl-C) before its steps writes no row (the pictures draw each run up to its row), and the
+script exits 1 naming it.
 """
 
 from __future__ import annotations
@@ -237,12 +238,15 @@ def main() -> None:
     ran = {(r["method"], r["seed"]) for r in results}
     cut_short = {(run.folder, run.seed) for run in stopped}
 
+    def row_dir(row: dict[str, Any]) -> Path:
+        return experiment.runs_root / args.env / row["method"] / f"seed{row['seed']}"
+
     def merged(earlier: list[dict[str, Any]]) -> list[dict[str, Any]]:
         rows = [r for r in earlier if (r["method"], r["seed"]) not in ran] + results
         for r in rows:  # earlier rows too, from their run directories where they still are
             if (r["method"], r["seed"]) in cut_short:
                 continue  # its directory has gone on past its row
-            run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
+            run_dir = row_dir(r)
             if (run_dir / "config.json").exists() and (run_dir / "metrics.jsonl").exists():
                 r.update(eval_record(run_dir, args.threshold))
                 if args.redraw or (r["method"], r["seed"]) in ran:
@@ -252,20 +256,23 @@ def main() -> None:
         return rows
 
     results = update_json(args.out / f"{stem}.json", merged, [])
-    # A run's curves from its directory; where that is gone, its evaluations from the row.
+    # A run's curves from its directory, up to its row's steps (a stopped run's directory has
+    # gone on past them); where the directory is gone, its evaluations from the row.
     keys = ("eval/success", "eval/return")
     curves: dict[str, list[RunCurve]] = {}
     for r in results:
-        run_dir = Path("runs/bench") / args.env / r["method"] / f"seed{r['seed']}"
-        curves.setdefault(r["method"], []).append(
-            run_curve(run_dir, keys)
-            if (run_dir / "metrics.jsonl").exists()
-            else RunCurve(
+        run_dir = row_dir(r)
+        if (run_dir / "metrics.jsonl").exists():
+            curve = run_curve(run_dir, keys)
+            for key, points in curve.series.items():
+                curve.series[key] = [(s, v) for s, v in points if s <= r["steps"]]
+        else:
+            curve = RunCurve(
                 f"seed{r['seed']}",
                 {"eval/success": [(int(s), float(v)) for s, v in r.get("eval_curve", [])]},
                 r.get("learning_from"),
             )
-        )
+        curves.setdefault(r["method"], []).append(curve)
     # Together: the untagged methods, this invocation's (run or redrawn, so that
     # `--redraw --tag T` draws T beside them) and those named by --with; each label apart:
     # all of them.

@@ -1,5 +1,6 @@
 """benchmarks/learning.py stopped by a signal: the run cut short writes no row (its earlier
-row stays as it was), the finished part is kept for the rerun, and the exit names the run."""
+row stays as it was, and so do the task's pictures), the finished part is kept for the rerun,
+and the exit names the run."""
 
 from __future__ import annotations
 
@@ -23,6 +24,9 @@ def test_a_stopped_run_keeps_its_earlier_row(tmp_path: Path) -> None:
     assert short.returncode == 0, short.stderr[-2000:]
     table = tmp_path / "results" / "learning_cartpole.json"
     before = table.read_text()
+    pictures = sorted((tmp_path / "results").glob("learning_cartpole*.png"))
+    assert len(pictures) == 2  # the task's methods together, and every run apart
+    drawn = [p.read_bytes() for p in pictures]
     assert [r["steps"] for r in json.loads(before)] == [400]
 
     # The same run asked for far more steps resumes it; stopped part-way, it must not
@@ -44,5 +48,6 @@ def test_a_stopped_run_keeps_its_earlier_row(tmp_path: Path) -> None:
         "stopped before their steps, no rows: cartpole/oracle/seed0 (rerun to resume)"
     )
     assert table.read_text() == before
+    assert [p.read_bytes() for p in pictures] == drawn  # drawn from the rows, as they were
     summary = json.loads((log.parent / "summary.json").read_text())
     assert 400 < summary["steps"] < 1_000_000  # what it reached is kept for the rerun
