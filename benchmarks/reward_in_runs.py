@@ -27,6 +27,7 @@ here for analysis only. Writes a table and a plot to ``--out``:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import tempfile
@@ -41,7 +42,7 @@ from goalladder.config import TrainConfig
 from goalladder.envs import ENV_SPECS
 from goalladder.errors import ConfigError
 from goalladder.evaluation import render_frame
-from goalladder.method.diagnostics import rank_correlation
+from goalladder.method.diagnostics import progress_correlation, rank_correlation
 from goalladder.method.goal_metric import GoalMetric
 from goalladder.report.plots import pyplot, run_curve, thousands
 from goalladder.runner import build_agent, build_reward_source, make_env_of
@@ -68,7 +69,21 @@ def replay_figures(replay: dict[str, Any]) -> dict[str, Any]:
          float(reward[fifths == i].mean()) if (fifths == i).any() else float("nan")]
         for i in range(5)
     ]  # fmt: skip
+    # The replay in the order it was filled (while it has not wrapped), scored with the last
+    # relabel's reward: its correlation with progress over what was stored by the end of each
+    # fifth of training (as reward/progress_corr logged then, but with the last reward) and
+    # within each fifth. Is a falling logged correlation the reward changing, or new states?
+    in_order = int(replay["total_added"]) <= int(replay["capacity"])
+    bounds = np.linspace(0, n, 6).astype(int)
     return {
+        "replay_pearson_stored_by_fifth": [
+            progress_correlation(reward[:b], progress[:b]) if in_order else float("nan")
+            for b in bounds[1:]
+        ],
+        "replay_pearson_within_fifth": [
+            progress_correlation(reward[a:b], progress[a:b]) if in_order else float("nan")
+            for a, b in itertools.pairwise(bounds)
+        ],
         "replay_reward_by_progress_fifth": by_fifth,
         "replay_reward_mean": float(reward.mean()),
         "replay_share_paid": float((reward > 0.01).mean()),
@@ -231,6 +246,22 @@ def main() -> None:
         cells = [
             f"{lo:.3f} to {hi:.3f}: {mean:.4f} ({n:,})"
             for lo, hi, n, mean in r["replay_reward_by_progress_fifth"]
+        ]
+        lines.append(f"| `{r['run']}` | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Pearson with progress of the last reward over the replay in the order it was "
+        "filled: what was stored by the end of each fifth of training / within it:",
+        "",
+    ]
+    lines += ["| run | " + " | ".join(f"fifth {i + 1}" for i in range(5)) + " |"]
+    lines.append("|" + "---|" * 6)
+    for r in rows:
+        cells = [
+            f"{by:+.2f} / {within:+.2f}"
+            for by, within in zip(
+                r["replay_pearson_stored_by_fifth"], r["replay_pearson_within_fifth"], strict=True
+            )
         ]
         lines.append(f"| `{r['run']}` | " + " | ".join(cells) + " |")
     ordered = [r for r in rows if "order_stored_reward" in r]

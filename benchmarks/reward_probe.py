@@ -20,7 +20,11 @@ the arm anywhere; ``--goalladder.target-goals k`` draws k) it scores:
   reward that pays less for that than for idling away from it (c < 0.5) teaches it to stay
   away, whatever (b) says;
 
-and the same three for the plain pixel distance, as a reference. With
+and the same three, as references, for the plain pixel distance and for two distances read
+from the simulator (for analysis only): in the true positions of the hand and the object
+(``state_*``), and of the object alone (``object_only_*``). They say what a reward made of
+closeness to one target frame would read if it saw those perfectly: where the object's own
+distance reads (a) < 0.8, no such reward can meet the goal. With
 ``--goalladder.metric-from-answers`` the metric's weights are learned, per target, from
 ``--answers`` random pairs of the set's frames as the run's simulated teacher judges them.
 One row per task, printed as a table, merged into benchmarks/results/reward_probe.json under
@@ -188,6 +192,21 @@ def reward_model(cfg: TrainConfig, data: dict[str, np.ndarray], env_steps: int, 
     return source
 
 
+def reference_distances(values: torch.Tensor | np.ndarray, goal: int) -> np.ndarray:
+    """Euclidean distance of every frame's ``values`` (pixels or true positions) to the goal's."""
+    if isinstance(values, torch.Tensor):
+        return latent_distances(values, values[goal]).numpy()
+    return np.linalg.norm(values - values[goal], axis=1)
+
+
+def measures(prefix: str, scores: list[tuple[float, float, float]]) -> dict[str, float]:
+    """(a), (b) and (c), each the mean over the targets, under the row's key names."""
+    names = ("progress_corr", "object_sensitivity", "done_at_object_over_idle")
+    return {
+        f"{prefix}{name}": float(np.nanmean([s[i] for s in scores])) for i, name in enumerate(names)
+    }
+
+
 def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     start = time.perf_counter()
     torch.manual_seed(args.seed)
@@ -211,7 +230,18 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     if cfg.goalladder.metric_from_answers:
         scale = cfg.judge.teacher.progress_scale or ENV_SPECS[cfg.env.name].progress_scale
         teacher = SimulatedTeacher(replace(cfg.judge.teacher, progress_scale=scale), args.seed)
-    reward, pixel, pairs_decided = [], [], []
+    # The references: the pixels, and the true positions (hand and object, the object alone).
+    state = np.concatenate([data["hand"], data["object"]], axis=1)
+    references: dict[str, torch.Tensor | np.ndarray] = {
+        "pixels": pixels,
+        "state": state,
+        "object_only": data["object"],
+    }
+    reward, pairs_decided = [], []
+    by_reference: dict[str, list[tuple[float, float, float]]] = {name: [] for name in references}
+    # The true positions draw from a generator of their own, so that the reward's and the
+    # pixels' figures stay those of earlier rows of the same settings.
+    truth_rng = np.random.default_rng(args.seed + 3)
     for top in tops:
         others = rng.choice(done[done != top], cfg.goalladder.target_goals - 1, replace=False)
         goals = np.concatenate([[top], others])
@@ -222,15 +252,13 @@ def probe_task(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
             pairs_decided.append(len(winners))
             metric.weigh_by_answers(features[winners], features[losers])
         reward.append(score(metric.distances(features).numpy(), data, goals[0], min_gap, rng))
-        plain = latent_distances(pixels, pixels[goals[0]]).numpy()
-        pixel.append(score(plain, data, goals[0], min_gap, rng))
+        for name, values in references.items():
+            distances = reference_distances(values, goals[0])
+            draws = rng if name == "pixels" else truth_rng
+            by_reference[name].append(score(distances, data, goals[0], min_gap, draws))
     return {
-        "progress_corr": float(np.nanmean([r[0] for r in reward])),
-        "object_sensitivity": float(np.nanmean([r[1] for r in reward])),
-        "done_at_object_over_idle": float(np.nanmean([r[2] for r in reward])),
-        "pixels_progress_corr": float(np.nanmean([r[0] for r in pixel])),
-        "pixels_object_sensitivity": float(np.nanmean([r[1] for r in pixel])),
-        "pixels_done_at_object_over_idle": float(np.nanmean([r[2] for r in pixel])),
+        **measures("", reward),
+        **{k: v for name, s in by_reference.items() for k, v in measures(f"{name}_", s).items()},
         "answers_decided": float(np.mean(pairs_decided)) if pairs_decided else None,
         "env_steps": args.env_steps,
         "vae_steps": 0 if source.vae is None else source.vae.steps,
@@ -317,17 +345,25 @@ def main() -> None:
             f"  (c) {row['done_at_object_over_idle']:.2f}"
             f"  | pixels {row['pixels_progress_corr']:+.2f} {row['pixels_object_sensitivity']:.2f}"
             f" {row['pixels_done_at_object_over_idle']:.2f}"
+            f"  | object only {row['object_only_progress_corr']:+.2f}"
+            f" {row['object_only_object_sensitivity']:.2f}"
             f"  ({row['wall_s']:.0f} s)",
             flush=True,
         )
         merge_row(RESULTS / "reward_probe.json", args.tag, env_name, row)
     print(f"\n{args.tag}: (a) progress corr >= 0.8, (b) object sensitivity >= 0.9")
-    print(f"{'task':<22} {'(a)':>6} {'(b)':>6} {'(c)':>6}   pixels (a) (b) (c)")
+    print(
+        f"{'task':<22} {'(a)':>6} {'(b)':>6} {'(c)':>6}   pixels (a) (b) (c)"
+        "   true hand+object (a) (b), object only (a) (b)"
+    )
     for env_name, row in rows.items():
         print(
             f"{env_name:<22} {row['progress_corr']:>+6.2f} {row['object_sensitivity']:>6.2f}"
             f" {row['done_at_object_over_idle']:>6.2f}   {row['pixels_progress_corr']:>+6.2f}"
             f" {row['pixels_object_sensitivity']:.2f} {row['pixels_done_at_object_over_idle']:.2f}"
+            f"   {row['state_progress_corr']:>+6.2f} {row['state_object_sensitivity']:.2f}"
+            f"   {row['object_only_progress_corr']:>+6.2f}"
+            f" {row['object_only_object_sensitivity']:.2f}"
         )
 
 

@@ -31,6 +31,15 @@ def rank_correlation(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((ra * rb).sum() / (ra.norm() * rb.norm()).clamp_min(1e-12))
 
 
+def progress_correlation(rewards: np.ndarray, progress: np.ndarray) -> float:
+    """Pearson's correlation of rewards with the ground-truth progress, over the states whose
+    progress is known; NaN if there are too few or either is constant."""
+    finite = np.isfinite(progress)
+    if finite.sum() <= 2 or rewards[finite].std() == 0 or progress[finite].std() == 0:
+        return float("nan")
+    return float(np.corrcoef(rewards[finite], progress[finite])[0, 1])
+
+
 class RelabelDiagnostics:
     """``reward/*`` metrics of the latest relabel: how much the order of the stored rewards
     changed (``rank_corr_previous``), how much the encoder refresh alone reordered the frames
@@ -41,13 +50,7 @@ class RelabelDiagnostics:
         self.latest: dict[str, float] = {}
 
     def on_target_update(self, update: TargetUpdate) -> None:
-        rewards, progress = update.rewards, update.progress
-        finite = np.isfinite(progress)
-        corr = (
-            float(np.corrcoef(rewards[finite], progress[finite])[0, 1])
-            if finite.sum() > 2 and rewards[finite].std() > 0 and progress[finite].std() > 0
-            else float("nan")
-        )
+        rewards = update.rewards
         n = len(rewards)
         self.latest = {
             "reward/rank_corr_previous": rank_correlation(
@@ -55,7 +58,7 @@ class RelabelDiagnostics:
             ),
             "reward/mean": float(rewards.mean()),
             "reward/max": float(rewards.max()),
-            "reward/progress_corr": corr,
+            "reward/progress_corr": progress_correlation(rewards, update.progress),
             "reward/relabel_s": update.relabel_s,
             "reward/relabel_frames_per_s": n / max(update.relabel_s, 1e-9),
             "goals/target_changed": float(
