@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from scipy import stats
 
 from goalladder.cli import train_config_from_argv
 from goalladder.config import GoalLadderConfig
@@ -135,6 +136,21 @@ def test_rank_correlation_by_hand():
     # ranks (0, 2, 1, 3) against (0, 1, 2, 3): 1 - 6 * 2 / (4 * 15) = 0.8
     assert rank_correlation(a, torch.arange(4.0)) == pytest.approx(0.8)
     assert np.isnan(rank_correlation(torch.zeros(4), a))
+
+
+def test_rank_correlation_gives_ties_their_mean_rank():
+    # Four states tied at the object's start: ranks 1.5 each against 0-3 of the reward,
+    # corr((1.5, 1.5, 1.5, 1.5, 4), (0, 2, 1, 3, 4)) = 5 / sqrt(5 * 10).
+    progress = torch.tensor([0.0, 0.0, 0.0, 0.0, 1.0])
+    reward = torch.tensor([0.1, 0.3, 0.2, 0.4, 1.0])
+    assert rank_correlation(reward, progress) == pytest.approx(0.5**0.5)
+    # A big tied block, as on Metaworld: the same as scipy's Spearman, whatever the order.
+    rng = np.random.default_rng(0)
+    progress = np.where(rng.random(5000) < 0.7, -0.2, rng.uniform(-0.2, 0.0, 5000))
+    reward = progress + 0.002 * rng.standard_normal(5000)  # the tied block spread by noise
+    expected = stats.spearmanr(reward, progress).statistic
+    got = rank_correlation(torch.from_numpy(reward), torch.from_numpy(progress))
+    assert got == pytest.approx(expected, abs=1e-9) and got > 0.8
 
 
 def test_a_frozen_encoder_stops_the_vae_and_keeps_the_frames_order(rows):

@@ -17,17 +17,23 @@ from goalladder.method.observers import TargetUpdate
 from goalladder.report.plots import save_goal_buffer_picture, save_rating_plot, save_target_strip
 
 
+def average_ranks(x: torch.Tensor) -> torch.Tensor:
+    """Ranks 0..n-1 of a vector's values, tied values sharing the mean of their ranks."""
+    _, inverse, counts = torch.unique(
+        x.flatten().cpu().double(), sorted=True, return_inverse=True, return_counts=True
+    )
+    ends = counts.cumsum(0).double()  # one past the last rank of each distinct value
+    return (ends - (counts.double() + 1) / 2)[inverse]
+
+
 def rank_correlation(a: torch.Tensor, b: torch.Tensor) -> float:
-    """Spearman's correlation of two equally long vectors (ties broken by position); NaN if
-    either is constant."""
+    """Spearman's correlation of two equally long vectors (ties share their mean rank, as
+    scipy.stats.spearmanr has them); NaN if either is constant. Ties matter: on Metaworld most
+    states hold the object at its start, and ranks broken among them at random would read
+    the reward's order there as noise."""
     if len(a) < 2 or bool(a.min() == a.max()) or bool(b.min() == b.max()):
         return float("nan")
-    ranks = []
-    for x in (a.flatten().cpu(), b.flatten().cpu()):
-        rank = torch.empty(len(x), dtype=torch.float64)
-        rank[x.argsort()] = torch.arange(len(x), dtype=torch.float64)
-        ranks.append(rank - rank.mean())
-    ra, rb = ranks
+    ra, rb = (r - r.mean() for r in (average_ranks(a), average_ranks(b)))
     return float((ra * rb).sum() / (ra.norm() * rb.norm()).clamp_min(1e-12))
 
 
