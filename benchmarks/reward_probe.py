@@ -23,8 +23,8 @@ the arm anywhere; ``--goalladder.target-goals k`` draws k) it scores:
 and the same three, as references, for the plain pixel distance and for two distances read
 from the simulator (for analysis only): in the true positions of the hand and the object
 (``state_*``), and of the object alone (``object_only_*``). They say what a reward made of
-closeness to one target frame would read if it saw those perfectly: where the object's own
-distance reads (a) < 0.8, no such reward can meet the goal. With
+closeness to one target frame would read if it saw those perfectly; any reward that grows
+with closeness to the target's object orders frames as ``object_only_*`` does. With
 ``--goalladder.metric-from-answers`` the metric's weights are learned, per target, from
 ``--answers`` random pairs of the set's frames as the run's simulated teacher judges them.
 One row per task, printed as a table, merged into benchmarks/results/reward_probe.json under
